@@ -1,0 +1,103 @@
+"""Benchmarks: `python -m gatac_jax.bench env --batch 16,64,256 [--steps N] [--json FILE]`.
+
+`env` measures, per batch size, the compile time of the jitted batched step, then physics steps/s and env
+actions/s (one action = IK + 0.15 s of physics) over `--steps` auto-resetting steps with random actions.
+Results go to stdout as a table and, with --json, to a list of rows.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from gatac_jax.jax_setup import enable_compilation_cache
+
+
+def _parse_batches(text: str) -> list[int]:
+    try:
+        batches = [int(b) for b in text.split(",") if b.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--batch takes comma-separated integers, got {text!r}") from None
+    if not batches or any(b < 1 for b in batches):
+        raise argparse.ArgumentTypeError(f"--batch needs positive integers, got {text!r}")
+    return batches
+
+
+def bench_env(batch: int, steps: int, seed: int = 0) -> dict:
+    """Times the auto-resetting batched env step at one batch size; returns one JSON row."""
+    from gatac_jax.env.grasp import AutoReset, GraspEnv
+    from gatac_jax.sim import objects
+
+    env = AutoReset(GraspEnv(objects.TEST_BOX))
+    limits = jnp.array([env.config.max_translation] * 3 + [env.config.max_rotation] * 3)
+
+    @jax.jit
+    def run(state, key):
+        def body(s, k):
+            a = jax.random.uniform(k, (batch, 6), minval=-1.0, maxval=1.0) * limits
+            return jax.vmap(env.step)(s, a), None
+
+        state, _ = jax.lax.scan(body, state, jax.random.split(key, steps))
+        return state
+
+    state = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(seed), batch))
+    key = jax.random.PRNGKey(seed + 1)
+    t0 = time.perf_counter()
+    compiled = run.lower(state, key).compile()
+    compile_s = time.perf_counter() - t0
+    jax.block_until_ready(compiled(state, key))  # warm-up run
+    t0 = time.perf_counter()
+    out = jax.block_until_ready(compiled(state, jax.random.PRNGKey(seed + 2)))
+    elapsed = time.perf_counter() - t0
+    if not bool(jnp.isfinite(out.data.qpos).all()):
+        raise RuntimeError("non-finite physics state in the benchmark")
+    actions_per_s = batch * steps / elapsed
+    return {
+        "bench": "env",
+        "batch": batch,
+        "steps": steps,
+        "compile_s": round(compile_s, 2),
+        "seconds": round(elapsed, 3),
+        "actions_per_s": round(actions_per_s, 1),
+        "physics_steps_per_s": round(actions_per_s * env.env.n_substeps, 1),
+        "camera": "none",
+        "device": jax.devices()[0].device_kind,
+        "jax": jax.__version__,
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m gatac_jax.bench", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = parser.add_subparsers(dest="what", required=True)
+    env_p = sub.add_parser("env", help="batched environment step throughput")
+    env_p.add_argument("--batch", type=_parse_batches, default=[16, 64, 256],
+                       help="comma-separated batch sizes (default 16,64,256)")
+    env_p.add_argument("--steps", type=int, default=20, help="timed env steps per batch size (default 20)")
+    env_p.add_argument("--json", metavar="FILE", help="also write the rows as a JSON list to FILE")
+    args = parser.parse_args(argv)
+    if args.steps < 1:
+        parser.error("--steps must be >= 1")
+
+    enable_compilation_cache()
+    rows = []
+    print(f"{'batch':>7} {'compile s':>10} {'actions/s':>12} {'physics steps/s':>16}  device")
+    for batch in args.batch:
+        row = bench_env(batch, args.steps)
+        rows.append(row)
+        print(f"{row['batch']:>7} {row['compile_s']:>10.1f} {row['actions_per_s']:>12.1f} "
+              f"{row['physics_steps_per_s']:>16.0f}  {row['device']}", flush=True)
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(rows, f, indent=2)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

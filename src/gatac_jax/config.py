@@ -1,0 +1,55 @@
+"""Configuration dataclasses: the one place where defaults live.
+
+Static configuration (shapes, step counts, horizons) is frozen and hashable, so it can be closed over by jitted
+functions; numbers that vary inside a sweep (q, alpha, ...) belong in arrays, not here.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+
+@dataclasses.dataclass(frozen=True)
+class EnvConfig:
+    """Tabletop grasping environment (GA-DDPG's protocol, `ga_ddpg.md` §2)."""
+
+    horizon: int = 30  # policy steps before the scripted grasp (GA-TAC paper: 30)
+    control_dt: float = 0.15  # s of physics per action
+    max_translation: float = 0.06  # m per action, each of dx, dy, dz
+    max_rotation: float = math.pi / 6  # rad per action, each Euler angle
+    ik_iterations: int = 6  # DLS iterations per action (from the current joints, so the error is small)
+    ik_damping: float = 0.05
+    ramp_fraction: float = 0.7  # share of an action over which joint targets ramp before holding
+    gripper_open: float = 0.04  # m per finger
+    # Object placement in the world frame (robot base at x = -0.05).
+    object_x: tuple[float, float] = (0.40, 0.45)
+    object_y: tuple[float, float] = (-0.125, 0.125)
+    # Initial hand pose: a point on a sphere shell around the object, looking at it (GA-DDPG `_sample_ef`).
+    hand_radius: tuple[float, float] = (0.2, 0.5)
+    hand_polar: tuple[float, float] = (0.0, 2.0 * math.pi / 3.0)  # from world +z
+    hand_azimuth: tuple[float, float] = (math.pi / 2.0, 3.0 * math.pi / 2.0)  # pi = behind the object, robot side
+    hand_jitter: float = 0.03  # m, uniform per axis
+    hand_box_low: tuple[float, float, float] = (0.0, -0.3, 0.2)  # robot-base frame clip of the hand position
+    hand_box_high: tuple[float, float, float] = (0.5, 0.3, 0.6)
+    reset_candidates: int = 8  # initial poses tried in parallel; the first reachable one is used
+    reset_ik_iterations: int = 30
+    reset_tolerance_m: float = 0.005  # an IK solution further than this from its sample is unreachable
+    reset_tolerance_rad: float = math.radians(3.0)
+    # Scripted grasp after the policy phase.
+    lift_steps: int = 10
+    lift_increment: float = 0.03  # m of world z per lift step
+    success_height: float = 0.08  # m above the object's reset height after the lift
+
+    def __post_init__(self):
+        if self.horizon < 1:
+            raise ValueError(f"horizon must be >= 1, got {self.horizon}")
+        if self.control_dt <= 0:
+            raise ValueError(f"control_dt must be positive, got {self.control_dt}")
+        if self.reset_candidates < 1:
+            raise ValueError(f"reset_candidates must be >= 1, got {self.reset_candidates}")
+
+    @property
+    def steps_per_episode(self) -> int:
+        """Env steps of the longest episode: the policy horizon, then close, then the lift."""
+        return self.horizon + 1 + self.lift_steps

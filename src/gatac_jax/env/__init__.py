@@ -1,0 +1,1 @@
+"""Batched, pure-functional grasping environments."""

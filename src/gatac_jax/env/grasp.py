@@ -1,0 +1,267 @@
+"""Tabletop 6-DoF grasping environment: pure `reset(key)` / `step(state, action)` on a batched MJX scene.
+
+Episode (GA-DDPG, `ga_ddpg.md` §2): up to `horizon` policy actions (6-D hand-frame delta poses, 0.15 s each), then
+a scripted grasp: one 0.15 s close of the fingers and `lift_steps` lifts of 3 cm. Success: after the lift the
+object is more than 8 cm above its reset height; reward 1 on the final step of a successful episode, else 0.
+
+The scripted grasp runs as ordinary env steps (phases CLOSE and LIFT, during which the action is ignored), so
+every `step` costs the same 0.15 s of physics. This is what keeps the batch efficient under `vmap`: a scripted
+close-and-lift inside one step would be paid by every env at every step, since `lax.cond` becomes a select.
+`info["policy_step"]` marks the steps whose action was executed (the transitions a learner stores).
+
+A finished episode is frozen (stepping it returns it unchanged); `AutoReset` starts a new one instead.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from mujoco import mjx
+
+from gatac_jax.config import EnvConfig
+from gatac_jax.sim import control, geometry, panda_dh
+from gatac_jax.sim.ik import dls_ik
+from gatac_jax.sim.objects import ObjectSpec
+from gatac_jax.sim.scene import READY_QPOS, ROBOT_BASE_POS, TABLE_TOP_Z, SceneIndex, build_model, put_model
+
+POLICY, CLOSE, LIFT = 0, 1, 2
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class State:
+    """One environment's state (add a leading batch axis under vmap).
+
+    data: MJX physics state. obs: observation dict. reward: () float32. done: () bool.
+    metrics: dict of () float32 for logging. info: dict with
+      step (policy actions taken), phase (POLICY / CLOSE / LIFT), lift_count, policy_step (bool: this step
+      executed the action), success (bool, set at the end of the lift), fell (bool), object_start (3,) m,
+      reset_ok (bool: the initial hand pose passed the reachability check), key (PRNG key).
+    """
+
+    data: mjx.Data
+    obs: dict[str, jax.Array]
+    reward: jax.Array
+    done: jax.Array
+    metrics: dict[str, jax.Array]
+    info: dict[str, Any]
+
+    def replace(self, **changes) -> "State":
+        return dataclasses.replace(self, **changes)
+
+
+class GraspEnv:
+    """Panda + table + one target object. Methods are pure and jit/vmap-able; the instance only holds constants."""
+
+    def __init__(self, obj: ObjectSpec, config: EnvConfig = EnvConfig()):
+        self.config = config
+        self.object = obj
+        self.mj_model, self.index = build_model(obj)
+        self.mjx_model = put_model(self.mj_model)
+        timestep = float(self.mj_model.opt.timestep)
+        self.n_substeps = int(round(config.control_dt / timestep))
+        if abs(self.n_substeps * timestep - config.control_dt) > 1e-9:
+            raise ValueError(f"control_dt {config.control_dt} is not a multiple of the timestep {timestep}")
+        self._rest_height = obj.rest_height
+        self._data_template = mjx.make_data(self.mjx_model)
+
+    # ------------------------------------------------------------------ reset
+    def reset(self, key: jax.Array) -> State:
+        """Places the object at a random pose on the table and the hand at a random reachable pose looking at it."""
+        cfg = self.config
+        key, k_xy, k_yaw, k_hand = jax.random.split(key, 4)
+        xy = jax.random.uniform(
+            k_xy, (2,), minval=jnp.array([cfg.object_x[0], cfg.object_y[0]]),
+            maxval=jnp.array([cfg.object_x[1], cfg.object_y[1]]),
+        )
+        obj_pos = jnp.array([xy[0], xy[1], TABLE_TOP_Z + self._rest_height])
+        obj_quat = geometry.yaw_quat_wxyz(jax.random.uniform(k_yaw, (), minval=-jnp.pi, maxval=jnp.pi))
+        q_arm, reset_ok = self._sample_arm_configuration(k_hand, obj_pos)
+        return self._initial_state(key, q_arm, obj_pos, obj_quat, reset_ok)
+
+    def with_hand_pose(self, state: State, hand_pos: jax.Array, hand_rot: jax.Array) -> State:
+        """Restarts `state`'s episode with the object where it started and the hand at a given world pose.
+
+        For scripted tests and demonstrations; `info["reset_ok"]` tells whether IK reached the pose. The pose may be
+        far from the ready pose, so IK gets four times the iterations of a random reset.
+        """
+        idx = self.index
+        q_arm, pos_err, rot_err = self._solve_from_ready(hand_pos, hand_rot, 4 * self.config.reset_ik_iterations)
+        ok = (pos_err < self.config.reset_tolerance_m) & (rot_err < self.config.reset_tolerance_rad)
+        obj_quat = state.data.qpos[idx.object_qpos + 3 : idx.object_qpos + 7]
+        return self._initial_state(state.info["key"], q_arm, state.info["object_start"], obj_quat, ok)
+
+    def _initial_state(self, key, q_arm, obj_pos, obj_quat, reset_ok) -> State:
+        cfg, idx = self.config, self.index
+        qpos = jnp.asarray(self.mj_model.qpos0, dtype=jnp.float32)
+        qpos = qpos.at[jnp.asarray(idx.arm_qpos)].set(q_arm)
+        qpos = qpos.at[jnp.asarray(idx.finger_qpos)].set(cfg.gripper_open)
+        qpos = qpos.at[idx.object_qpos : idx.object_qpos + 3].set(obj_pos)
+        qpos = qpos.at[idx.object_qpos + 3 : idx.object_qpos + 7].set(obj_quat)
+        ctrl = jnp.zeros(self.mj_model.nu).at[jnp.asarray(idx.arm_actuators)].set(q_arm)
+        ctrl = ctrl.at[idx.gripper_actuator].set(cfg.gripper_open)
+        data = self._data_template.replace(qpos=qpos, ctrl=ctrl)
+        data = mjx.forward(self.mjx_model, data)
+
+        info = {
+            "step": jnp.zeros((), jnp.int32),
+            "phase": jnp.full((), POLICY, jnp.int32),
+            "lift_count": jnp.zeros((), jnp.int32),
+            "policy_step": jnp.zeros((), bool),
+            "success": jnp.zeros((), bool),
+            "fell": jnp.zeros((), bool),
+            "object_start": obj_pos,
+            "reset_ok": reset_ok,
+            "key": key,
+        }
+        zero = jnp.zeros((), jnp.float32)
+        return State(
+            data=data,
+            obs=self._observe(data, info),
+            reward=zero,
+            done=jnp.zeros((), bool),
+            metrics={"success": zero, "fell": zero},
+            info=info,
+        )
+
+    def _solve_from_ready(self, pos: jax.Array, rot: jax.Array,
+                          iterations: int | None = None) -> tuple[jax.Array, jax.Array, jax.Array]:
+        """IK (closed-form DH kinematics) from the ready pose; returns (q (7,), position err m, rotation err rad)."""
+        ready = jnp.asarray(READY_QPOS, jnp.float32)
+        kinematics = functools.partial(panda_dh.hand_pose_and_jacobian, base_pos=ROBOT_BASE_POS)
+        return dls_ik(kinematics, pos, rot, ready, jnp.asarray(self.index.arm_lower),
+                      jnp.asarray(self.index.arm_upper), iterations or self.config.reset_ik_iterations,
+                      self.config.ik_damping,
+                      q_rest=ready)
+
+    def _sample_arm_configuration(self, key: jax.Array, obj_pos: jax.Array) -> tuple[jax.Array, jax.Array]:
+        """Samples `reset_candidates` hand poses around the object and returns the joints of the first reachable.
+
+        Returns (q (7,), ok ()); if no candidate is reachable, the best-fitting one is used and ok is False.
+        """
+        cfg = self.config
+        keys = jax.random.split(key, cfg.reset_candidates)
+        targets_pos, targets_rot = jax.vmap(functools.partial(self._sample_hand_pose, obj_pos=obj_pos))(keys)
+        qs, pos_err, rot_err = jax.vmap(self._solve_from_ready)(targets_pos, targets_rot)
+        ok = (pos_err < cfg.reset_tolerance_m) & (rot_err < cfg.reset_tolerance_rad)
+        score = jnp.where(ok, -jnp.arange(cfg.reset_candidates), -1e6 - pos_err - rot_err)
+        best = jnp.argmax(score)
+        return qs[best], ok[best]
+
+    def _sample_hand_pose(self, key: jax.Array, obj_pos: jax.Array) -> tuple[jax.Array, jax.Array]:
+        """One initial hand pose: position on a shell around the object, approach axis at the object."""
+        cfg = self.config
+        k_r, k_pol, k_az, k_j = jax.random.split(key, 4)
+        r = jax.random.uniform(k_r, (), minval=cfg.hand_radius[0], maxval=cfg.hand_radius[1])
+        polar = jax.random.uniform(k_pol, (), minval=cfg.hand_polar[0], maxval=cfg.hand_polar[1])
+        azimuth = jax.random.uniform(k_az, (), minval=cfg.hand_azimuth[0], maxval=cfg.hand_azimuth[1])
+        direction = jnp.array(
+            [jnp.sin(polar) * jnp.cos(azimuth), jnp.sin(polar) * jnp.sin(azimuth), jnp.cos(polar)]
+        )
+        jitter = jax.random.uniform(k_j, (3,), minval=-cfg.hand_jitter, maxval=cfg.hand_jitter)
+        base = jnp.asarray(ROBOT_BASE_POS)
+        pos_base = jnp.clip(obj_pos + r * direction + jitter - base, jnp.asarray(cfg.hand_box_low),
+                            jnp.asarray(cfg.hand_box_high))
+        pos = pos_base + base
+        return pos, geometry.look_at_rotation(obj_pos - pos)
+
+    # ------------------------------------------------------------------- step
+    def object_pose(self, data: mjx.Data) -> tuple[jax.Array, jax.Array]:
+        """World position (3,) m and wxyz quaternion (4,) of the object."""
+        i = self.index.object_qpos
+        return data.qpos[i : i + 3], data.qpos[i + 3 : i + 7]
+
+    def step(self, state: State, action: jax.Array) -> State:
+        """Advances one 0.15 s action. `action` (6,) = [dx, dy, dz, rx, ry, rz] in the hand frame (m, rad, 'sxyz');
+        it is clipped to the limits, and ignored during the scripted close and lift."""
+        cfg, idx = self.config, self.index
+        data, info = state.data, state.info
+        phase = info["phase"]
+        in_policy, in_close, in_lift = phase == POLICY, phase == CLOSE, phase == LIFT
+
+        limits = jnp.array([cfg.max_translation] * 3 + [cfg.max_rotation] * 3)
+        action = jnp.clip(jnp.nan_to_num(action), -limits, limits)
+        pos, rot = control.hand_pose(data, idx)
+        policy_pos, policy_rot = geometry.apply_delta_pose(pos, rot, action)
+        lift_pos = pos + jnp.array([0.0, 0.0, cfg.lift_increment])
+        target_pos = jnp.where(in_lift, lift_pos, policy_pos)
+        target_rot = jnp.where(in_lift, rot, policy_rot)
+        q_ik, _, _ = control.solve_ik(self.mjx_model, data, idx, target_pos, target_rot, cfg.ik_iterations,
+                                      cfg.ik_damping)
+        q_now = data.qpos[jnp.asarray(idx.arm_qpos)]
+        q_target = jnp.where(in_close, q_now, q_ik)
+        gripper = jnp.where(in_policy, cfg.gripper_open, 0.0)
+        new_data = control.simulate_action(self.mjx_model, data, idx, q_target, gripper, self.n_substeps,
+                                           cfg.ramp_fraction)
+
+        obj_z = new_data.qpos[idx.object_qpos + 2]
+        fell = in_policy & (obj_z < TABLE_TOP_Z)
+        step_count = info["step"] + in_policy.astype(jnp.int32)
+        trigger = self._grasp_trigger(new_data, info)
+        policy_over = in_policy & ~fell & ((step_count >= cfg.horizon) | trigger)
+        lift_count = info["lift_count"] + in_lift.astype(jnp.int32)
+        lift_done = in_lift & (lift_count >= cfg.lift_steps)
+        success = lift_done & (obj_z > info["object_start"][2] + cfg.success_height)
+        done = fell | lift_done
+        next_phase = jnp.where(policy_over, CLOSE, jnp.where(in_close, LIFT, phase))
+
+        new_info = dict(info, step=step_count, phase=next_phase, lift_count=lift_count, policy_step=in_policy,
+                        success=success, fell=fell)
+        new_state = State(
+            data=new_data,
+            obs=self._observe(new_data, new_info),
+            reward=success.astype(jnp.float32),
+            done=done,
+            metrics={"success": success.astype(jnp.float32), "fell": fell.astype(jnp.float32)},
+            info=new_info,
+        )
+        # A finished episode stays as it ended.
+        return jax.tree.map(lambda old, new: jnp.where(state.done, old, new), state, new_state)
+
+    def _grasp_trigger(self, data: mjx.Data, info: dict[str, Any]) -> jax.Array:
+        """Early grasp trigger; the point-cloud cage test of the camera issue plugs in here. None yet."""
+        del data, info
+        return jnp.zeros((), bool)
+
+    def _observe(self, data: mjx.Data, info: dict[str, Any]) -> dict[str, jax.Array]:
+        """Observation placeholder until the wrist camera exists: the remaining policy steps."""
+        del data
+        remaining = jnp.maximum(self.config.horizon - info["step"], 0).astype(jnp.float32)
+        return {"remaining_steps": remaining}
+
+
+class AutoReset:
+    """Wraps an env so that a finished episode is replaced by a fresh one within the same `step`.
+
+    The returned state keeps `done`, `reward`, `metrics` and `info["success"]` of the finished episode (so a learner
+    sees the terminal transition), while its `data`, `obs` and the rest of `info` already belong to the new episode.
+    The new episode's randomness comes from the key carried in `info`.
+    """
+
+    def __init__(self, env: GraspEnv):
+        self.env = env
+        self.config = env.config
+
+    def reset(self, key: jax.Array) -> State:
+        return self.env.reset(key)
+
+    def object_pose(self, data: mjx.Data) -> tuple[jax.Array, jax.Array]:
+        """World position (3,) m and wxyz quaternion (4,) of the object."""
+        i = self.index.object_qpos
+        return data.qpos[i : i + 3], data.qpos[i + 3 : i + 7]
+
+    def step(self, state: State, action: jax.Array) -> State:
+        state = state.replace(done=jnp.zeros_like(state.done))
+        stepped = self.env.step(state, action)
+        key, reset_key = jax.random.split(stepped.info["key"])
+        fresh = self.env.reset(reset_key)
+        fresh_info = dict(fresh.info, success=stepped.info["success"], fell=stepped.info["fell"])
+        fresh = fresh.replace(info=fresh_info, reward=stepped.reward, done=stepped.done, metrics=stepped.metrics)
+        merged = jax.tree.map(lambda f, s: jnp.where(stepped.done, f, s), fresh, stepped)
+        return merged.replace(info=dict(merged.info, key=jnp.where(stepped.done, fresh.info["key"], key)))

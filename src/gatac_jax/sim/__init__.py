@@ -1,0 +1,1 @@
+"""Simulation: scene assembly, geometry helpers, arm control."""

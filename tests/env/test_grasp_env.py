@@ -1,0 +1,185 @@
+"""The batched grasping environment: placement, control accuracy, physics that grasps, vmap, robustness."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from gatac_jax.config import EnvConfig
+from gatac_jax.env import oracle
+from gatac_jax.env.grasp import CLOSE, LIFT, POLICY, AutoReset, GraspEnv
+from gatac_jax.sim import control, geometry, objects
+from gatac_jax.sim.scene import TABLE_TOP_Z
+
+BATCH = 4
+# A short policy phase keeps the tests cheap: 4 actions, then close (1) and lift (10): 15 env steps in all.
+CONFIG = EnvConfig(horizon=4)
+
+
+class Compiled:
+    """One env with its jitted, batched functions, compiled once per module (and cached across runs)."""
+
+    def __init__(self, obj):
+        self.env = GraspEnv(obj, CONFIG)
+        self.reset = jax.jit(jax.vmap(self.env.reset))
+        self.step = jax.jit(jax.vmap(self.env.step))
+        self.with_hand_pose = jax.jit(jax.vmap(self.env.with_hand_pose))
+        self.hand_pose = jax.jit(jax.vmap(lambda d: control.hand_pose(d, self.env.index)))
+        self.object_pose = jax.jit(jax.vmap(self.env.object_pose))
+
+    def keys(self, seed, n=BATCH):
+        return jax.random.split(jax.random.PRNGKey(seed), n)
+
+
+@pytest.fixture(scope="module")
+def box():
+    return Compiled(objects.TEST_BOX)
+
+
+@pytest.fixture(scope="module")
+def can():
+    return Compiled(objects.TEST_CAN)
+
+
+def run_oracle(c: Compiled, state, grasp_fn):
+    """Starts each env at the standoff of its grasp and lets the oracle finish the episode."""
+    grasp_pos, grasp_rot = jax.vmap(grasp_fn)(*c.object_pose(state.data))
+    state = c.with_hand_pose(state, *jax.vmap(oracle.standoff_pose)(grasp_pos, grasp_rot))
+    assert bool(state.info["reset_ok"].all())
+    act = jax.jit(jax.vmap(oracle.oracle_action))
+    for _ in range(CONFIG.steps_per_episode):
+        hand_pos, hand_rot = c.hand_pose(state.data)
+        state = c.step(state, act(hand_pos, hand_rot, grasp_pos, grasp_rot))
+    return state
+
+
+def test_reset_places_object_on_table_and_hand_looking_at_it(box):
+    state = box.reset(box.keys(0, BATCH))
+    obj_pos, obj_quat = box.object_pose(state.data)
+    obj_pos, obj_quat = np.asarray(obj_pos), np.asarray(obj_quat)
+    assert np.all((obj_pos[:, 0] >= 0.40) & (obj_pos[:, 0] <= 0.45))
+    assert np.all(np.abs(obj_pos[:, 1]) <= 0.125)
+    np.testing.assert_allclose(obj_pos[:, 2], TABLE_TOP_Z + objects.TEST_BOX.rest_height, atol=1e-6)
+    np.testing.assert_allclose(np.abs(obj_quat[:, 1:3]), 0.0, atol=1e-6)  # yaw only
+    assert bool(state.info["reset_ok"].all())
+    hand_pos, hand_rot = map(np.asarray, box.hand_pose(state.data))
+    to_object = obj_pos - hand_pos
+    dist = np.linalg.norm(to_object, axis=-1)
+    cos = np.einsum("bi,bi->b", hand_rot[:, :, 2], to_object) / dist
+    assert np.all(cos > np.cos(np.radians(5.0)))
+    assert np.all((dist > 0.15) & (dist < 0.6))
+    assert np.all(hand_pos[:, 2] >= 0.2 - 1e-3)
+    assert not bool(state.done.any())
+
+
+def test_object_at_rest_drifts_less_than_2mm_in_2s(box):
+    state = box.reset(box.keys(1))
+    start, _ = box.object_pose(state.data)
+    for _ in range(14):  # 14 x 0.15 s = 2.1 s with the hand held still, far from the object
+        state = box.step(state, jnp.zeros((BATCH, 6)))
+    end, _ = box.object_pose(state.data)
+    assert float(jnp.linalg.norm(end - start, axis=-1).max()) < 2e-3
+
+
+def test_free_space_delta_pose_is_reached_within_1cm_and_5deg(box):
+    state = box.reset(box.keys(2))
+    # Hand 35 cm above the table, pointing down, well away from the object.
+    start_pos = jnp.tile(jnp.array([0.35, 0.0, 0.35]), (BATCH, 1))
+    start_rot = jnp.tile(geometry.look_at_rotation(jnp.array([0.0, 0.0, -1.0])), (BATCH, 1, 1))
+    state = box.with_hand_pose(state, start_pos, start_rot)
+    actions = jnp.array([
+        [0.06, -0.06, 0.06, 0.0, 0.0, 0.0],
+        [0.0, 0.0, 0.0, np.pi / 6, -np.pi / 6, np.pi / 6],
+        [-0.04, 0.05, -0.03, -0.3, 0.2, -0.4],
+        [0.03, 0.02, -0.05, 0.25, 0.3, 0.1],
+    ])
+    pos, rot = box.hand_pose(state.data)
+    target_pos, target_rot = jax.vmap(geometry.apply_delta_pose)(pos, rot, actions)
+    state = box.step(state, actions)
+    pos, rot = box.hand_pose(state.data)
+    assert float(jnp.linalg.norm(pos - target_pos, axis=-1).max()) < 0.01
+    assert float(jnp.degrees(geometry.rotation_angle(rot, target_rot)).max()) < 5.0
+
+
+def test_top_down_grasp_lifts_the_box(box):
+    def grasp(obj_pos, obj_quat):  # TCP 2.5 cm below the top of the 10 cm box
+        return oracle.top_down_grasp(obj_pos, oracle.object_yaw(obj_quat), obj_pos[2] + 0.025)
+
+    state = run_oracle(box, box.reset(box.keys(3)), grasp)
+    assert bool(state.done.all())
+    assert bool(state.info["success"].all()), np.asarray(box.object_pose(state.data)[0])
+    assert float(state.reward.min()) == 1.0
+
+
+def test_side_grasp_lifts_the_can(can):
+    def grasp(obj_pos, obj_quat):  # TCP on the can's axis, 1 cm above its middle
+        del obj_quat
+        return oracle.side_grasp(obj_pos, obj_pos[2] + 0.01)
+
+    state = run_oracle(can, can.reset(can.keys(4)), grasp)
+    assert bool(state.done.all())
+    assert bool(state.info["success"].all()), np.asarray(can.object_pose(state.data)[0])
+
+
+def test_episode_phases_and_no_success_without_a_grasp(box):
+    state = box.reset(box.keys(5))
+    phases = []
+    for _ in range(CONFIG.steps_per_episode):
+        phases.append(np.asarray(state.info["phase"][0]))
+        state = box.step(state, jnp.zeros((BATCH, 6)))
+    assert phases == [POLICY] * 4 + [CLOSE] + [LIFT] * 10
+    assert bool(state.done.all()) and not bool(state.info["success"].any())
+    assert float(state.reward.max()) == 0.0
+    frozen = box.step(state, jnp.ones((BATCH, 6)))  # a finished episode stays as it ended
+    np.testing.assert_array_equal(np.asarray(frozen.data.qpos), np.asarray(state.data.qpos))
+
+
+def test_vmapped_batch_equals_single_runs(box):
+    keys = box.keys(6)
+    actions = jax.random.uniform(jax.random.PRNGKey(7), (3, BATCH, 6), minval=-1.0, maxval=1.0)
+    actions = actions * jnp.array([0.06] * 3 + [np.pi / 6] * 3)
+    batched = box.reset(keys)
+    for a in actions:
+        batched = box.step(batched, a)
+    reset_one, step_one = jax.jit(box.env.reset), jax.jit(box.env.step)
+    for i in range(BATCH):
+        single = reset_one(keys[i])
+        for a in actions:
+            single = step_one(single, a[i])
+        np.testing.assert_allclose(np.asarray(single.data.qpos), np.asarray(batched.data.qpos[i]), atol=2e-4)
+
+
+def test_autoreset_starts_a_new_episode_and_reports_the_old_one(box):
+    env = AutoReset(box.env)
+    reset, step = jax.jit(jax.vmap(env.reset)), jax.jit(jax.vmap(env.step))
+    state = reset(box.keys(8))
+    first_start = np.asarray(state.info["object_start"])
+    dones = []
+    for _ in range(CONFIG.steps_per_episode):
+        state = step(state, jnp.zeros((BATCH, 6)))
+        dones.append(bool(state.done.all()))
+    assert dones == [False] * (CONFIG.steps_per_episode - 1) + [True]
+    assert np.all(np.asarray(state.info["step"]) == 0)  # already the next episode
+    assert np.all(np.asarray(state.info["phase"]) == POLICY)
+    assert not np.allclose(np.asarray(state.info["object_start"]), first_start)
+    state = step(state, jnp.zeros((BATCH, 6)))
+    assert not bool(state.done.any()) and np.all(np.asarray(state.info["step"]) == 1)
+
+
+def test_no_nan_in_200_random_episodes(box):
+    finite, finished = True, 0
+    for round_ in range(200 // BATCH):
+        state = box.reset(box.keys(100 + round_))
+        actions = jax.random.uniform(jax.random.PRNGKey(round_), (CONFIG.steps_per_episode, BATCH, 6),
+                                     minval=-1.5, maxval=1.5) * jnp.array([0.06] * 3 + [np.pi / 6] * 3)
+        for a in actions:
+            state = box.step(state, a)
+        finite &= bool(jnp.isfinite(state.data.qpos).all() & jnp.isfinite(state.data.qvel).all())
+        finished += int(state.done.sum())
+    assert finite
+    assert finished == 200
+
+
+def test_non_multiple_control_period_is_rejected():
+    with pytest.raises(ValueError, match="not a multiple"):
+        GraspEnv(objects.TEST_BOX, EnvConfig(control_dt=0.1234))
