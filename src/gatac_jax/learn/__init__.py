@@ -1,0 +1,1 @@
+"""Learner: PointNet++ encoders, actor/critic networks, BC / GA-DDPG / GA-TAC losses, replay, update step."""

@@ -1,0 +1,141 @@
+"""Train state, optimisers and the compiled update step `(train_state, batch, key, hyper) -> (train_state, metrics)`.
+
+Optimisers follow GA-DDPG (`ga_ddpg.md` §5.5): the PointNet encoders use Adam at 1e-3 decayed x0.3 at
+8k/16k/30k/50k/70k/90k updates; the MLP heads use Adam(W) at 3e-4 (eps 1e-5, weight decay 1e-5) decayed x0.5 at
+20k/40k/60k/80k, the critic heads with gradient-norm clipping at 0.5. (GA-DDPG never steps the critic encoder's
+schedule, a bug; here both encoders decay.) Targets: the actor heads and the critic's Q1 and goal heads are
+Polyak-averaged with tau = 1e-4 every update; the Q2 head is copied every 3000 updates (GA-DDPG's half-soft /
+half-hard scheme). Encoders have no targets.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import optax
+
+from gatac_jax.learn import losses
+from gatac_jax.learn.losses import Hyper, LossConfig
+from gatac_jax.learn.networks import Actor, Critic
+from gatac_jax.learn.pointnet2 import PRESETS
+
+
+@dataclasses.dataclass(frozen=True)
+class AgentConfig:
+    preset: str = "cpu"
+    loss: LossConfig = LossConfig()
+    tau: float = 1e-4
+    hard_update_interval: int = 3000
+    encoder_lr: float = 1e-3
+    head_lr: float = 3e-4
+    critic_grad_clip: float = 0.5
+
+    def __post_init__(self):
+        if self.preset not in PRESETS:
+            raise ValueError(f"preset must be one of {sorted(PRESETS)}, got {self.preset!r}")
+
+    @property
+    def actor(self) -> Actor:
+        return Actor(PRESETS[self.preset])
+
+    @property
+    def critic(self) -> Critic:
+        return Critic(PRESETS[self.preset])
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class TrainState:
+    actor_params: Any
+    critic_params: Any
+    actor_target: Any
+    critic_target: Any
+    actor_opt: Any
+    critic_opt: Any
+    step: jax.Array
+
+
+def _optimizer(config: AgentConfig, clip: float | None) -> optax.GradientTransformation:
+    encoder_lr = optax.piecewise_constant_schedule(
+        config.encoder_lr, {b: 0.3 for b in (8_000, 16_000, 30_000, 50_000, 70_000, 90_000)})
+    head_lr = optax.piecewise_constant_schedule(config.head_lr, {b: 0.5 for b in (20_000, 40_000, 60_000, 80_000)})
+    head = optax.adamw(head_lr, eps=1e-5, weight_decay=1e-5)
+    if clip is not None:
+        head = optax.chain(optax.clip_by_global_norm(clip), head)
+
+    def labels(params):
+        return {"params": {k: jax.tree.map(lambda _: "encoder" if k == "encoder" else "head", v)
+                           for k, v in params["params"].items()}}
+
+    return optax.multi_transform({"encoder": optax.adam(encoder_lr), "head": head}, labels)
+
+
+def init(key: jax.Array, config: AgentConfig, num_points: int) -> TrainState:
+    """Initialises parameters (targets start as copies) and optimiser states."""
+    k_a, k_c = jax.random.split(key)
+    xyz = jnp.zeros((1, num_points, 3))
+    valid = jnp.ones((1, num_points), bool)
+    remaining = jnp.zeros((1,))
+    actor_params = config.actor.init(k_a, xyz, valid, remaining)
+    critic_params = config.critic.init(k_c, xyz, valid, remaining, jnp.zeros((1, 6)))
+    return TrainState(
+        actor_params=actor_params,
+        critic_params=critic_params,
+        actor_target=actor_params,
+        critic_target=critic_params,
+        actor_opt=_optimizer(config, None).init(actor_params),
+        critic_opt=_optimizer(config, config.critic_grad_clip).init(critic_params),
+        step=jnp.zeros((), jnp.int32),
+    )
+
+
+def _update_targets(config: AgentConfig, state: TrainState, actor_params, critic_params, step):
+    def soft(target, online):
+        return jax.tree.map(lambda t, o: t + config.tau * (o - t), target, online)
+
+    actor_target = soft(state.actor_target, actor_params)
+    critic_target = soft(state.critic_target, critic_params)
+    hard = (step % config.hard_update_interval) == 0
+    params = dict(critic_target["params"])
+    for name in params:
+        if name.startswith("q2_"):
+            params[name] = jax.tree.map(lambda t, o: jnp.where(hard, o, t), state.critic_target["params"][name],
+                                        critic_params["params"][name])
+    return actor_target, {"params": params}
+
+
+def update(config: AgentConfig, state: TrainState, batch: dict[str, jax.Array], key: jax.Array,
+           hyper: Hyper) -> tuple[TrainState, dict[str, jax.Array]]:
+    """One gradient update of actor and critic from the same parameter values and the same random draws."""
+    k_critic, k_actor = jax.random.split(key)
+    actor_apply, critic_apply = config.actor.apply, config.critic.apply
+    step = state.step + 1
+    apply_rl = ((step % config.loss.policy_delay) == 0).astype(jnp.float32)
+
+    (c_loss, c_metrics), c_grads = jax.value_and_grad(losses.critic_loss, has_aux=True)(
+        state.critic_params, state.critic_target, state.actor_params, state.actor_target, batch, k_critic, hyper,
+        config.loss, actor_apply, critic_apply)
+    (a_loss, a_metrics), a_grads = jax.value_and_grad(losses.actor_loss, has_aux=True)(
+        state.actor_params, state.critic_params, batch, k_actor, hyper, apply_rl, config.loss, actor_apply,
+        critic_apply)
+
+    c_updates, critic_opt = _optimizer(config, config.critic_grad_clip).update(
+        c_grads, state.critic_opt, state.critic_params)
+    a_updates, actor_opt = _optimizer(config, None).update(a_grads, state.actor_opt, state.actor_params)
+    critic_params = optax.apply_updates(state.critic_params, c_updates)
+    actor_params = optax.apply_updates(state.actor_params, a_updates)
+    actor_target, critic_target = _update_targets(config, state, actor_params, critic_params, step)
+    metrics = {"critic_loss": c_loss, "actor_loss": a_loss, **c_metrics, **a_metrics,
+               "critic_grad_norm": optax.tree.norm(c_grads), "actor_grad_norm": optax.tree.norm(a_grads)}
+    return TrainState(actor_params, critic_params, actor_target, critic_target, actor_opt, critic_opt, step), metrics
+
+
+def act(config: AgentConfig, actor_params, points, valid, remaining, key=None):
+    """Batch action: the deterministic tanh(mean) without a key, a sample from pi with one. (B, 6) in env units."""
+    out = config.actor.apply(actor_params, points, valid, remaining)
+    if key is None:
+        return losses.squash(out[0])
+    return losses.sample_action(out, key)[1]

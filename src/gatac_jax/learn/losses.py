@@ -1,0 +1,159 @@
+"""The one loss module: BC, goal-auxiliary, TD3-style critic and the three algorithms behind one switch.
+
+- `bc`:   actor = BC + goal-aux; critic = goal-aux only (no TD learning).
+- `ddpg`: GA-DDPG. actor = lam*BC + (1-lam)*(-min Q(s, mean)) + aux; critic target
+          y = r + gamma (1-d) min Q'(s', pi'(s') + eps), eps zero-mean, clipped (GA-DDPG's is biased negative: not copied).
+- `tac`:  GA-TAC. The RL term becomes alpha*LNQ(s, a~) - min Q(s, a~) on a reparameterised sample a~, and the target
+          y = r + gamma (1-d) [min Q'(s', a~') - alpha*LNQ(s', a~')] with a~' ~ pi(.|s') (`tac.md` §6.3).
+q, alpha and lam are traced arrays (`Hyper`), so the update vmaps over a population; the algorithm is static.
+The RL term of the actor is applied every `policy_delay`-th update (TD3); BC and aux every update.
+
+Batch layout (leading axis B): points (B, N, 3) hand-frame m, valid (B, N), remaining (B,), action (B, 6),
+expert_action (B, 6), goal (B, 7), reward (B,), terminal (B,), expert (B,) bool (the row has an expert label),
+expert_episode (B,) bool (the expert acted), dart (B,) bool (a DART-perturbed step), success (B,) bool (the episode
+succeeded), next_points, next_valid, next_remaining.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, Literal, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import optax
+
+from gatac_jax.learn import tsallis
+from gatac_jax.learn.networks import ACTION_SCALE, squash
+from gatac_jax.sim.geometry import euler_sxyz_to_matrix, quat_wxyz_to_matrix
+
+Algorithm = Literal["bc", "ddpg", "tac"]
+
+# GA-DDPG's 6 gripper control points in the hand frame (`ga_ddpg.md` §5.1), metres.
+CONTROL_POINTS = jnp.array(
+    [[0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.053, 0.0, 0.075], [-0.053, 0.0, 0.075], [0.053, 0.0, 0.105],
+     [-0.053, 0.0, 0.105]]
+)
+# The 'rotz' variant for the goal losses: p -> Rz(-pi/2) p, fingers along hand +-y (where Franka's fingers slide).
+CONTROL_POINTS_ROTZ = CONTROL_POINTS @ jnp.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+
+
+class Hyper(NamedTuple):
+    """Hyper-parameters that may differ across a vmapped population: arrays of shape ()."""
+
+    q: jax.Array  # entropic index (tac)
+    alpha: jax.Array  # entropy weight (tac)
+    lam: jax.Array  # BC weight; the RL term gets 1 - lam
+
+
+@dataclasses.dataclass(frozen=True)
+class LossConfig:
+    algo: Algorithm = "tac"
+    gamma: float = 0.95
+    target_noise: float = 0.1  # ddpg target smoothing std, as a fraction of each action limit
+    target_noise_clip: float = 0.25  # ... clipped at this fraction
+    policy_delay: int = 2
+
+    def __post_init__(self):
+        if self.algo not in ("bc", "ddpg", "tac"):
+            raise ValueError(f"algo must be one of bc, ddpg, tac; got {self.algo!r}")
+
+
+def masked_mean(x: jax.Array, mask: jax.Array) -> jax.Array:
+    mask = mask.astype(x.dtype)
+    return jnp.sum(x * mask) / jnp.maximum(jnp.sum(mask), 1.0)
+
+
+def action_control_points(action: jax.Array) -> jax.Array:
+    """(B, 6) [t, euler sxyz] -> (B, 6, 3) control points moved by that pose."""
+    rot = euler_sxyz_to_matrix(action[:, 3:])
+    return jnp.einsum("bij,pj->bpi", rot, CONTROL_POINTS) + action[:, None, :3]
+
+
+def goal_control_points(goal: jax.Array) -> jax.Array:
+    """(B, 7) [quat wxyz, t] -> (B, 6, 3) rotz control points moved by that pose."""
+    rot = quat_wxyz_to_matrix(goal[:, :4])
+    return jnp.einsum("bij,pj->bpi", rot, CONTROL_POINTS_ROTZ) + goal[:, None, 4:]
+
+
+def point_matching(points_a: jax.Array, points_b: jax.Array, mask: jax.Array) -> jax.Array:
+    """GA-DDPG's PM loss: L1 over xyz, mean over the 6 points and the masked batch."""
+    return masked_mean(jnp.mean(jnp.sum(jnp.abs(points_a - points_b), axis=-1), axis=-1), mask)
+
+
+def _obs(batch, prefix=""):
+    return batch[prefix + "points"], batch[prefix + "valid"], batch[prefix + "remaining"]
+
+
+def with_online_encoder(target_params: Any, online_params: Any) -> Any:
+    """Target heads on the online encoder: GA-DDPG keeps no target copies of the PointNets (`ga_ddpg.md` §5.3)."""
+    params = dict(target_params["params"])
+    params["encoder"] = online_params["params"]["encoder"]
+    return {"params": params}
+
+
+def sample_action(actor_out, key):
+    """Reparameterised sample: returns (pre-tanh z (B, 6), action (B, 6))."""
+    mean, log_std, _ = actor_out
+    z = mean + jnp.exp(log_std) * jax.random.normal(key, mean.shape)
+    return z, squash(z)
+
+
+def critic_loss(critic_params, critic_target, actor_params, actor_target, batch, key, hyper: Hyper,
+                config: LossConfig, actor_apply, critic_apply):
+    """Returns (loss, metrics). Gradients flow into `critic_params` only."""
+    q1, q2, goal_pred = critic_apply(critic_params, *_obs(batch), batch["action"])
+    aux = point_matching(goal_control_points(goal_pred), goal_control_points(batch["goal"]), batch["success"])
+    metrics = {"critic_aux": aux, "q1": jnp.mean(q1)}
+    if config.algo == "bc":
+        return aux, metrics
+
+    next_obs = _obs(batch, "next_")
+    target = with_online_encoder(critic_target, critic_params)
+    if config.algo == "ddpg":
+        mean, _, _ = actor_apply(with_online_encoder(actor_target, actor_params), *next_obs)
+        scale = jnp.asarray(ACTION_SCALE)
+        noise = jnp.clip(jax.random.normal(key, mean.shape) * config.target_noise, -config.target_noise_clip,
+                         config.target_noise_clip) * scale
+        next_action = squash(mean) + noise
+        tq1, tq2, _ = critic_apply(target, *next_obs, next_action)
+        next_value = jnp.minimum(tq1, tq2)
+    else:
+        out = actor_apply(actor_params, *next_obs)
+        z, next_action = sample_action(out, key)
+        tq1, tq2, _ = critic_apply(target, *next_obs, next_action)
+        lnq = tsallis.lnq_per_dimension(z, out[0], out[1], hyper.q)
+        next_value = jnp.minimum(tq1, tq2) - hyper.alpha * lnq
+        metrics["next_lnq"] = jnp.mean(lnq)
+    y = jax.lax.stop_gradient(batch["reward"] + config.gamma * (1.0 - batch["terminal"]) * next_value)
+    td_mask = ~batch["dart"]
+    td = masked_mean(optax.huber_loss(q1, y) + optax.huber_loss(q2, y), td_mask)
+    metrics.update(td=td, target=jnp.mean(y))
+    return td + aux, metrics
+
+
+def actor_loss(actor_params, critic_params, batch, key, hyper: Hyper, apply_rl: jax.Array, config: LossConfig,
+               actor_apply, critic_apply):
+    """Returns (loss, metrics). Gradients flow into `actor_params` only; `apply_rl` () gates the delayed RL term."""
+    obs = _obs(batch)
+    out = actor_apply(actor_params, *obs)
+    mean, log_std, goal_pred = out
+    bc = point_matching(action_control_points(squash(mean)), action_control_points(batch["expert_action"]),
+                        batch["expert"])
+    aux = point_matching(goal_control_points(goal_pred), goal_control_points(batch["goal"]), batch["success"])
+    metrics = {"bc": bc, "actor_aux": aux, "log_std": jnp.mean(log_std)}
+    if config.algo == "bc":
+        return bc + aux, metrics
+
+    rl_mask = ~(batch["expert_episode"] & batch["success"])
+    if config.algo == "ddpg":
+        q1, q2, _ = critic_apply(critic_params, *obs, squash(mean))
+        rl = masked_mean(-jnp.minimum(q1, q2), rl_mask)
+    else:
+        z, action = sample_action(out, key)
+        q1, q2, _ = critic_apply(critic_params, *obs, action)
+        lnq = tsallis.lnq_per_dimension(z, mean, log_std, hyper.q)
+        rl = masked_mean(hyper.alpha * lnq - jnp.minimum(q1, q2), rl_mask)
+        metrics["lnq"] = jnp.mean(lnq)
+    metrics["rl"] = rl
+    return hyper.lam * bc + (1.0 - hyper.lam) * apply_rl * rl + aux, metrics

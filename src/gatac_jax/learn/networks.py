@@ -1,0 +1,78 @@
+"""Actor and critic networks (GA-DDPG `ga_ddpg.md` §6, with TAC's tanh-Gaussian policy `tac.md` §2.1).
+
+Both take the observation as target points in the hand frame, xyz (B, N, 3) m with a validity mask (B, N), plus
+the remaining-steps scalar (B,). They have separate PointNet++ encoders.
+"""
+
+from __future__ import annotations
+
+import math
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+
+from gatac_jax.learn.pointnet2 import PointNet2, PointNetConfig
+
+ACTION_DIM = 6
+GOAL_DIM = 7  # [qw, qx, qy, qz, tx, ty, tz]
+ACTION_SCALE = (0.06, 0.06, 0.06, math.pi / 6, math.pi / 6, math.pi / 6)  # m, rad
+LOG_STD_MIN, LOG_STD_MAX = -20.0, 2.0  # TAC's range, reached through a tanh
+
+_xavier = nn.initializers.xavier_uniform()  # GA-DDPG and TAC initialise their Linear layers this way
+
+
+def _mlp(x, widths, prefix):
+    for i, w in enumerate(widths):
+        x = nn.relu(nn.Dense(w, kernel_init=_xavier, name=f"{prefix}{i}")(x))
+    return x
+
+
+def normalise_goal(raw: jax.Array) -> jax.Array:
+    """(..., 7) -> unit quaternion (first 4) + translation (last 3)."""
+    quat = raw[..., :4] / (jnp.linalg.norm(raw[..., :4], axis=-1, keepdims=True) + 1e-8)
+    return jnp.concatenate([quat, raw[..., 4:]], axis=-1)
+
+
+class Actor(nn.Module):
+    """pi(a | s): tanh-squashed Gaussian over the 6-D action, plus a goal head.
+
+    Returns (mean (B, 6) pre-tanh, log_std (B, 6), goal (B, 7)); the deterministic action is
+    `ACTION_SCALE * tanh(mean)`.
+    """
+
+    encoder: PointNetConfig
+    hidden: tuple[int, ...] = (256, 256)
+
+    @nn.compact
+    def __call__(self, xyz, valid, remaining):
+        feat = PointNet2(self.encoder, name="encoder")(xyz, jnp.zeros(xyz.shape[:-1] + (0,)), valid)
+        h = _mlp(jnp.concatenate([feat, remaining[:, None]], axis=-1), self.hidden, "trunk")
+        mean = nn.Dense(ACTION_DIM, kernel_init=_xavier, name="mean")(h)
+        t = jnp.tanh(nn.Dense(ACTION_DIM, kernel_init=_xavier, name="log_std")(h))
+        log_std = LOG_STD_MIN + 0.5 * (LOG_STD_MAX - LOG_STD_MIN) * (t + 1.0)
+        goal = normalise_goal(nn.Dense(GOAL_DIM, kernel_init=_xavier, name="goal")(h))
+        return mean, log_std, goal
+
+
+class Critic(nn.Module):
+    """Twin Q(s, a) and a goal head. The scaled action is broadcast to every point as 6 extra channels (GA-DDPG's
+    `sa_channel_concat`), so the action enters through the encoder. Returns (q1 (B,), q2 (B,), goal (B, 7))."""
+
+    encoder: PointNetConfig
+    hidden: tuple[int, ...] = (256, 256)
+
+    @nn.compact
+    def __call__(self, xyz, valid, remaining, action):
+        action_channels = jnp.broadcast_to(action[:, None, :], xyz.shape[:-1] + (ACTION_DIM,))
+        feat = PointNet2(self.encoder, name="encoder")(xyz, action_channels, valid)
+        x = jnp.concatenate([feat, remaining[:, None]], axis=-1)
+        q1 = nn.Dense(1, kernel_init=_xavier, name="q1_out")(_mlp(x, self.hidden, "q1_"))[:, 0]
+        q2 = nn.Dense(1, kernel_init=_xavier, name="q2_out")(_mlp(x, self.hidden, "q2_"))[:, 0]
+        goal = normalise_goal(nn.Dense(GOAL_DIM, kernel_init=_xavier, name="goal_out")(_mlp(x, self.hidden, "goal_")))
+        return q1, q2, goal
+
+
+def squash(mean_or_sample: jax.Array) -> jax.Array:
+    """Pre-tanh value (..., 6) -> action in the env's units."""
+    return jnp.tanh(mean_or_sample) * jnp.asarray(ACTION_SCALE)

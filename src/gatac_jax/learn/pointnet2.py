@@ -1,0 +1,147 @@
+"""PointNet++ (set abstraction) encoder in Flax, pure JAX, with validity masks.
+
+Faithful to the ops GA-DDPG uses (`ga_ddpg.md` §6.1, liruiw/Pointnet2_PyTorch): farthest-point sampling, ball
+query returning the first k points within the radius (in index order) padded with the first hit, grouping with
+relative xyz prepended to the point features, shared MLPs, max-pooling, a group-all layer and an FC head.
+
+Differences, on purpose: LayerNorm instead of BatchNorm (it normalises each sample on its own, so acting and
+learning — including the TD target — see the same function; GA-DDPG runs BatchNorm in train mode even there), and
+masks: an invalid point is never sampled as a centre (unless no point is valid), never grouped, never pooled, so
+its coordinates cannot change the output.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+
+
+@dataclasses.dataclass(frozen=True)
+class SetAbstraction:
+    """One SA layer: `num_centres` FPS centres, ball radius (m), samples per ball, shared-MLP widths."""
+
+    num_centres: int
+    radius: float
+    num_samples: int
+    widths: tuple[int, ...]
+
+
+@dataclasses.dataclass(frozen=True)
+class PointNetConfig:
+    sa1: SetAbstraction
+    sa2: SetAbstraction
+    global_widths: tuple[int, ...]  # group-all layer
+    fc_widths: tuple[int, ...]  # head after the global max-pool; the last width is the feature size
+
+    @property
+    def feature_size(self) -> int:
+        return self.fc_widths[-1]
+
+
+PRESETS = {
+    # GA-DDPG's encoder (rl_pointnet_model_spec.yaml).
+    "paper": PointNetConfig(
+        sa1=SetAbstraction(32, 0.02, 64, (64, 64, 128)),
+        sa2=SetAbstraction(32, 0.04, 128, (128, 128, 256)),
+        global_widths=(256, 256, 512),
+        fc_widths=(1024, 512),
+    ),
+    # The same structure at a quarter of the widths and half the samples, for CPU training (see docs/benchmarks.md).
+    "cpu": PointNetConfig(
+        sa1=SetAbstraction(16, 0.02, 32, (32, 32, 64)),
+        sa2=SetAbstraction(16, 0.04, 32, (64, 64, 128)),
+        global_widths=(128, 128, 256),
+        fc_widths=(256, 256),
+    ),
+}
+
+
+def farthest_point_sample(xyz: jax.Array, valid: jax.Array, num: int) -> jax.Array:
+    """Indices (num,) of `num` farthest-point samples of one cloud xyz (N, 3) among its valid (N,) points.
+
+    Starts from the first valid point (the original starts from point 0). With fewer valid points than `num`,
+    valid points repeat; with none, index 0 repeats (its output is masked downstream).
+    """
+    first = jnp.argmax(valid)
+    min_dist = jnp.where(valid, jnp.inf, -jnp.inf)
+
+    def body(i, carry):
+        idx, min_dist = carry
+        d = jnp.sum((xyz - xyz[idx[i - 1]]) ** 2, axis=-1)
+        min_dist = jnp.where(valid, jnp.minimum(min_dist, d), -jnp.inf)
+        return idx.at[i].set(jnp.argmax(min_dist)), min_dist
+
+    idx = jnp.zeros(num, jnp.int32).at[0].set(first)
+    idx, _ = jax.lax.fori_loop(1, num, body, (idx, min_dist))
+    return jax.lax.stop_gradient(idx)
+
+
+def ball_query(xyz: jax.Array, valid: jax.Array, centres: jax.Array, radius: float,
+               num_samples: int) -> tuple[jax.Array, jax.Array]:
+    """For each centre (M, 3): the first `num_samples` valid points of xyz (N, 3) within `radius`, in index order,
+    padded with the first hit. Returns (indices (M, k), valid (M, k): False where a ball is empty)."""
+    n = xyz.shape[0]
+    d2 = jnp.sum((centres[:, None, :] - xyz[None, :, :]) ** 2, axis=-1)  # (M, N)
+    within = (d2 < radius**2) & valid[None, :]
+    order = jnp.where(within, jnp.arange(n), n + jnp.arange(n))  # hits first, by index
+    k = min(num_samples, n)
+    _, idx = jax.lax.top_k(-order, k)  # the k smallest keys, ascending
+    count = jnp.sum(within, axis=-1, keepdims=True)
+    slot = jnp.arange(k)[None, :]
+    idx = jnp.where(slot < count, idx, idx[:, :1])
+    if k < num_samples:  # tiny clouds: repeat the first hit up to the requested sample count
+        idx = jnp.concatenate([idx, jnp.repeat(idx[:, :1], num_samples - k, axis=1)], axis=1)
+    return jax.lax.stop_gradient(idx), jnp.broadcast_to(count > 0, idx.shape)
+
+
+def masked_max(h: jax.Array, mask: jax.Array, axis: int) -> jax.Array:
+    """Max over `axis` of h where mask (h.shape without the channel axis); 0 where nothing is valid."""
+    m = mask[..., None]
+    out = jnp.max(jnp.where(m, h, -jnp.inf), axis=axis)
+    return jnp.where(jnp.any(m, axis=axis), out, 0.0)
+
+
+class SharedMLP(nn.Module):
+    """Point-wise Dense -> LayerNorm -> ReLU layers on the last axis."""
+
+    widths: tuple[int, ...]
+
+    @nn.compact
+    def __call__(self, x):
+        for w in self.widths:
+            x = nn.relu(nn.LayerNorm()(nn.Dense(w, use_bias=False)(x)))
+        return x
+
+
+class PointNet2(nn.Module):
+    """Encodes a batch of clouds: xyz (B, N, 3) m, features (B, N, C), valid (B, N) -> (B, feature_size)."""
+
+    config: PointNetConfig
+
+    @nn.compact
+    def __call__(self, xyz, features, valid):
+        cfg = self.config
+        feats = jnp.concatenate([xyz, features], axis=-1)  # absolute xyz is a feature too, as in GA-DDPG
+
+        def group(layer, xyz, feats, valid):
+            def one(xyz, feats, valid):
+                centres_idx = farthest_point_sample(xyz, valid, layer.num_centres)
+                centres = xyz[centres_idx]
+                idx, ok = ball_query(xyz, valid, centres, layer.radius, layer.num_samples)
+                grouped = jnp.concatenate([xyz[idx] - centres[:, None, :], feats[idx]], axis=-1)
+                return centres, grouped, ok, valid[centres_idx]
+
+            return jax.vmap(one)(xyz, feats, valid)
+
+        c1, g1, ok1, v1 = group(cfg.sa1, xyz, feats, valid)
+        f1 = masked_max(SharedMLP(cfg.sa1.widths, name="sa1")(g1), ok1, axis=2)  # (B, M1, C1)
+        c2, g2, ok2, v2 = group(cfg.sa2, c1, f1, v1)
+        f2 = masked_max(SharedMLP(cfg.sa2.widths, name="sa2")(g2), ok2, axis=2)  # (B, M2, C2)
+        g3 = SharedMLP(cfg.global_widths, name="sa3")(jnp.concatenate([c2, f2], axis=-1))
+        h = masked_max(g3, v2, axis=1)  # (B, C3)
+        for i, w in enumerate(cfg.fc_widths):
+            h = nn.relu(nn.LayerNorm(name=f"fc{i}_norm")(nn.Dense(w, name=f"fc{i}")(h)))
+        return h

@@ -1,0 +1,120 @@
+"""Losses, the update step (all three algorithms), vmap over q, replay."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from gatac_jax.learn import agent, losses, replay
+from gatac_jax.learn.losses import Hyper, LossConfig
+from gatac_jax.learn.pointnet2 import PRESETS
+
+from synthetic import NUM_POINTS, synthetic_batch
+
+HYPER = Hyper(q=jnp.asarray(1.5), alpha=jnp.asarray(0.01), lam=jnp.asarray(0.9))
+
+
+def test_point_matching_is_zero_for_equal_poses_and_l1_otherwise():
+    a = jnp.array([[0.01, -0.02, 0.03, 0.1, -0.2, 0.3]])
+    pts = losses.action_control_points(a)
+    assert float(losses.point_matching(pts, pts, jnp.ones(1, bool))) == 0.0
+    shifted = losses.action_control_points(a.at[0, 0].add(0.01))
+    np.testing.assert_allclose(losses.point_matching(pts, shifted, jnp.ones(1, bool)), 0.01, rtol=1e-5)
+
+
+def test_rotz_control_points_lie_on_the_finger_axis():
+    np.testing.assert_allclose(losses.CONTROL_POINTS_ROTZ[2], [0.0, -0.053, 0.075], atol=1e-7)
+    identity_goal = jnp.array([[1.0, 0, 0, 0, 0, 0, 0]])
+    np.testing.assert_allclose(losses.goal_control_points(identity_goal)[0], losses.CONTROL_POINTS_ROTZ, atol=1e-7)
+
+
+def test_unknown_algorithm_is_rejected():
+    with pytest.raises(ValueError, match="algo"):
+        LossConfig(algo="sac")
+
+
+@pytest.fixture(scope="module")
+def compiled():
+    """Jitted updates for each algorithm on the cpu preset (compiled once per module)."""
+    out = {}
+    for algo in ("bc", "ddpg", "tac"):
+        config = agent.AgentConfig(preset="cpu", loss=LossConfig(algo=algo))
+        out[algo] = (config, jax.jit(lambda s, b, k, h, c=config: agent.update(c, s, b, k, h)))
+    return out
+
+
+@pytest.mark.parametrize("algo", ["bc", "ddpg", "tac"])
+def test_updates_change_parameters_and_stay_finite(compiled, batch, algo):
+    config, update = compiled[algo]
+    state = agent.init(jax.random.PRNGKey(0), config, NUM_POINTS)
+    new, metrics = update(state, batch, jax.random.PRNGKey(1), HYPER)
+    assert all(bool(jnp.isfinite(v)) for v in metrics.values()), metrics
+    moved = jax.tree.map(lambda a, b: float(jnp.abs(a - b).max()), state.actor_params, new.actor_params)
+    assert max(jax.tree.leaves(moved)) > 0
+    assert int(new.step) == 1
+    if algo != "bc":
+        assert "td" in metrics
+
+
+def test_bc_loss_falls_when_fitting_one_batch(compiled, batch):
+    config, update = compiled["bc"]
+    state = agent.init(jax.random.PRNGKey(0), config, NUM_POINTS)
+    losses_seen = []
+    for i in range(80):
+        state, metrics = update(state, batch, jax.random.PRNGKey(i), HYPER)
+        losses_seen.append(float(metrics["bc"]))
+    assert losses_seen[-1] < 0.85 * losses_seen[0]
+
+
+def test_update_vmaps_over_q_and_matches_separate_runs(compiled, batch):
+    config, update = compiled["tac"]
+    state = agent.init(jax.random.PRNGKey(0), config, NUM_POINTS)
+    qs = jnp.array([1.0, 2.0])
+    hyper = Hyper(q=qs, alpha=jnp.full(2, 0.05), lam=jnp.full(2, 0.5))
+    states = jax.tree.map(lambda x: jnp.stack([x, x]), state)
+    keys = jax.random.split(jax.random.PRNGKey(3), 2)
+    vmapped = jax.jit(jax.vmap(lambda s, k, h: agent.update(config, s, batch, k, h)))
+    pop, pop_metrics = vmapped(states, keys, hyper)
+    for i in range(2):
+        single, metrics = update(state, batch, keys[i], Hyper(qs[i], jnp.asarray(0.05), jnp.asarray(0.5)))
+        np.testing.assert_allclose(pop_metrics["actor_loss"][i], metrics["actor_loss"], rtol=2e-4)
+        for a, b in zip(jax.tree.leaves(single.actor_params), jax.tree.leaves(pop.actor_params)):
+            np.testing.assert_allclose(b[i], a, rtol=2e-4, atol=1e-6)
+    assert float(pop_metrics["lnq"][0]) != pytest.approx(float(pop_metrics["lnq"][1]))
+
+
+def test_ddpg_target_noise_is_zero_mean():
+    # The critic target's smoothing noise: symmetric, clipped, unlike GA-DDPG's [-6 sigma, -3 sigma] draw.
+    config = LossConfig(algo="ddpg")
+    noise = jnp.clip(jax.random.normal(jax.random.PRNGKey(0), (100_000, 6)) * config.target_noise,
+                     -config.target_noise_clip, config.target_noise_clip)
+    np.testing.assert_allclose(jnp.mean(noise, axis=0), 0.0, atol=2e-3)
+
+
+def test_replay_wraps_around_and_stores_points_compactly():
+    buf = replay.init(capacity=10, num_points=NUM_POINTS)
+    assert buf.data["points"].dtype == jnp.float16
+    rows = synthetic_batch(jax.random.PRNGKey(5), batch_size=6)
+    add = jax.jit(replay.add)
+    buf = add(buf, rows)
+    buf = add(buf, rows, jnp.array([True, False, True, True, False, True]))
+    assert int(buf.size) == 10 and int(buf.insert) == 0
+    np.testing.assert_allclose(np.asarray(buf.data["action"][6:10]), np.asarray(rows["action"][jnp.array([0, 2, 3, 5])]))
+    buf = add(buf, rows)
+    assert int(buf.insert) == 6 and int(buf.size) == 10
+    np.testing.assert_allclose(np.asarray(buf.data["points"][:6], np.float32), np.asarray(rows["points"]), atol=1e-3)
+    sample = jax.jit(replay.sample, static_argnums=2)(buf, jax.random.PRNGKey(0), 32)
+    assert sample["points"].dtype == jnp.float32 and sample["points"].shape == (32, NUM_POINTS, 3)
+    assert replay.transition_bytes(1024) == pytest.approx(14_460, abs=200)
+
+
+def test_replay_mixture_is_half_expert_half_online():
+    expert = replay.add(replay.init(8, NUM_POINTS), synthetic_batch(jax.random.PRNGKey(1), 8))
+    online = replay.init(8, NUM_POINTS)
+    mixed = replay.sample_mixture(expert, online, jax.random.PRNGKey(0), 16)
+    assert mixed["points"].shape[0] == 16
+    rows = synthetic_batch(jax.random.PRNGKey(2), 8)
+    rows["reward"] = jnp.full(8, 7.0)  # mark the online rows
+    online = replay.add(online, rows)
+    mixed = replay.sample_mixture(expert, online, jax.random.PRNGKey(0), 16)
+    assert int(jnp.sum(mixed["reward"] == 7.0)) == 8

@@ -1,0 +1,63 @@
+"""PointNet++ ops against plain numpy references; masks; encoder shapes."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from gatac_jax.learn import pointnet2
+from gatac_jax.learn.pointnet2 import PointNet2, PointNetConfig, SetAbstraction
+
+TINY = PointNetConfig(SetAbstraction(8, 0.05, 16, (16,)), SetAbstraction(8, 0.1, 8, (16,)), (32,), (32,))
+
+
+def numpy_fps(xyz, valid, num):
+    idx = [int(np.argmax(valid))]
+    dist = np.where(valid, np.inf, -np.inf)
+    for _ in range(1, num):
+        d = ((xyz - xyz[idx[-1]]) ** 2).sum(-1)
+        dist = np.where(valid, np.minimum(dist, d), -np.inf)
+        idx.append(int(np.argmax(dist)))
+    return np.array(idx)
+
+
+def test_farthest_point_sampling_matches_reference_and_skips_invalid():
+    rng = np.random.default_rng(0)
+    xyz = rng.normal(size=(200, 3)).astype(np.float32)
+    valid = rng.uniform(size=200) > 0.3
+    idx = np.asarray(pointnet2.farthest_point_sample(jnp.asarray(xyz), jnp.asarray(valid), 16))
+    np.testing.assert_array_equal(idx, numpy_fps(xyz, valid, 16))
+    assert valid[idx].all()
+    assert len(set(idx.tolist())) == 16
+
+
+def test_ball_query_takes_first_hits_in_index_order_and_pads_with_the_first():
+    xyz = jnp.array([[0.0, 0, 0], [5, 0, 0], [0.01, 0, 0], [0.02, 0, 0], [0.015, 0, 0], [0.0, 0.01, 0]])
+    valid = jnp.array([True, True, True, True, False, True])
+    centres = jnp.array([[0.0, 0, 0], [5.0, 0, 0], [9.0, 9, 9]])
+    idx, ok = pointnet2.ball_query(xyz, valid, centres, radius=0.025, num_samples=4)
+    np.testing.assert_array_equal(np.asarray(idx[0]), [0, 2, 3, 5])  # point 4 is invalid
+    np.testing.assert_array_equal(np.asarray(idx[1]), [1, 1, 1, 1])  # one hit, padded with it
+    assert bool(ok[0].all()) and bool(ok[1].all()) and not bool(ok[2].any())  # an empty ball is masked
+
+
+def test_invalid_points_never_change_the_encoding(batch):
+    model = PointNet2(TINY)
+    xyz, valid = batch["points"][:4], batch["valid"][:4]
+    feats = jnp.zeros(xyz.shape[:-1] + (0,))
+    params = model.init(jax.random.PRNGKey(0), xyz, feats, valid)
+    out = model.apply(params, xyz, feats, valid)
+    moved = jnp.where(valid[..., None], xyz, xyz + 10.0 * jax.random.normal(jax.random.PRNGKey(1), xyz.shape))
+    np.testing.assert_allclose(model.apply(params, moved, feats, valid), out, atol=1e-5)
+    assert out.shape == (4, 32)
+    # An empty cloud gives a finite encoding.
+    empty = model.apply(params, xyz, feats, jnp.zeros_like(valid))
+    assert bool(jnp.isfinite(empty).all())
+
+
+def test_presets_give_their_feature_sizes(batch):
+    for name, size in (("cpu", 256), ("paper", 512)):
+        model = PointNet2(pointnet2.PRESETS[name])
+        xyz, valid = batch["points"][:2], batch["valid"][:2]
+        feats = jnp.zeros(xyz.shape[:-1] + (0,))
+        out = jax.eval_shape(lambda: model.init_with_output(jax.random.PRNGKey(0), xyz, feats, valid)[0])
+        assert out.shape == (2, size)
