@@ -1,7 +1,12 @@
-"""Benchmarks: `python -m gatac_jax.bench env --batch 16,64,256 [--steps N] [--json FILE]`.
+"""Benchmarks.
+
+  python -m gatac_jax.bench env --batch 16,64,256 [--steps N] [--json FILE]
+  python -m gatac_jax.bench update --preset cpu|paper --batch 256 [--algo tac] [--steps N] [--json FILE]
 
 `env` measures, per batch size, the compile time of the jitted batched step, then physics steps/s and env
 actions/s (one action = IK + 0.15 s of physics) over `--steps` auto-resetting steps with random actions.
+`update` measures the compiled learner update (actor + critic, one batch of 1024-point clouds): compile time,
+updates/s over `--steps` updates inside one `lax.scan`, and the FLOPs per update that XLA's cost analysis counts.
 Results go to stdout as a table and, with --json, to a list of rows.
 """
 
@@ -72,6 +77,55 @@ def bench_env(batch: int, steps: int, seed: int = 0) -> dict:
     }
 
 
+def bench_update(preset: str, batch: int, algo: str, steps: int, num_points: int = 1024) -> dict:
+    """Times `steps` compiled updates on a synthetic batch of `batch` transitions; returns one JSON row."""
+    from gatac_jax.learn import agent
+    from gatac_jax.learn.losses import Hyper, LossConfig
+
+    config = agent.AgentConfig(preset=preset, loss=LossConfig(algo=algo))
+    key = jax.random.PRNGKey(0)
+    state = agent.init(key, config, num_points)
+    k = jax.random.split(key, 4)
+    points = jax.random.uniform(k[0], (batch, num_points, 3), minval=-0.05, maxval=0.05) + jnp.array([0, 0, 0.3])
+    rows = {
+        "points": points, "valid": jnp.ones((batch, num_points), bool), "remaining": jnp.full(batch, 10.0),
+        "next_points": points, "next_valid": jnp.ones((batch, num_points), bool),
+        "next_remaining": jnp.full(batch, 9.0),
+        "action": jax.random.uniform(k[1], (batch, 6), minval=-0.05, maxval=0.05),
+        "expert_action": jax.random.uniform(k[2], (batch, 6), minval=-0.05, maxval=0.05),
+        "goal": jnp.tile(jnp.array([1.0, 0, 0, 0, 0, 0, 0.1]), (batch, 1)),
+        "reward": jnp.zeros(batch), "terminal": jnp.zeros(batch), "expert": jnp.ones(batch, bool),
+        "expert_episode": jnp.ones(batch, bool), "dart": jnp.zeros(batch, bool), "success": jnp.ones(batch, bool),
+    }
+    hyper = Hyper(jnp.asarray(1.5), jnp.asarray(0.01), jnp.asarray(0.9))
+
+    def one(state, key):
+        return agent.update(config, state, rows, key, hyper)
+
+    @jax.jit
+    def run(state, key):
+        state, metrics = jax.lax.scan(one, state, jax.random.split(key, steps))
+        return state, metrics["critic_loss"][-1]
+
+    t0 = time.perf_counter()
+    compiled = run.lower(state, key).compile()
+    compile_s = time.perf_counter() - t0
+    flops = jax.jit(one).lower(state, key).compile().cost_analysis()
+    flops = flops[0] if isinstance(flops, (list, tuple)) else flops
+    jax.block_until_ready(compiled(state, key))
+    t0 = time.perf_counter()
+    _, loss = jax.block_until_ready(compiled(state, jax.random.PRNGKey(1)))
+    elapsed = time.perf_counter() - t0
+    if not bool(jnp.isfinite(loss)):
+        raise RuntimeError("non-finite loss in the update benchmark")
+    return {
+        "bench": "update", "preset": preset, "algo": algo, "batch": batch, "num_points": num_points,
+        "steps": steps, "compile_s": round(compile_s, 2), "seconds_per_update": round(elapsed / steps, 5),
+        "updates_per_s": round(steps / elapsed, 2), "gflops_per_update": round(float(flops.get("flops", 0)) / 1e9, 3),
+        "device": jax.devices()[0].device_kind, "jax": jax.__version__,
+    }
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m gatac_jax.bench", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -81,12 +135,31 @@ def main(argv: list[str] | None = None) -> int:
                        help="comma-separated batch sizes (default 16,64,256)")
     env_p.add_argument("--steps", type=int, default=20, help="timed env steps per batch size (default 20)")
     env_p.add_argument("--json", metavar="FILE", help="also write the rows as a JSON list to FILE")
+    up = sub.add_parser("update", help="learner update throughput")
+    up.add_argument("--preset", choices=["cpu", "paper"], default="cpu", help="encoder preset (default cpu)")
+    up.add_argument("--batch", type=_parse_batches, default=[256], help="comma-separated batch sizes (default 256)")
+    up.add_argument("--algo", choices=["bc", "ddpg", "tac"], default="tac", help="algorithm (default tac)")
+    up.add_argument("--steps", type=int, default=20, help="timed updates (default 20)")
+    up.add_argument("--json", metavar="FILE", help="also write the rows as a JSON list to FILE")
     args = parser.parse_args(argv)
     if args.steps < 1:
         parser.error("--steps must be >= 1")
 
     enable_compilation_cache()
     rows = []
+    if args.what == "update":
+        print(f"{'preset':>6} {'algo':>5} {'batch':>6} {'compile s':>10} {'updates/s':>10} {'ms/update':>10} "
+              f"{'GFLOP/update':>13}  device")
+        for batch in args.batch:
+            row = bench_update(args.preset, batch, args.algo, args.steps)
+            rows.append(row)
+            print(f"{row['preset']:>6} {row['algo']:>5} {batch:>6} {row['compile_s']:>10.1f} "
+                  f"{row['updates_per_s']:>10.2f} {1000 * row['seconds_per_update']:>10.1f} "
+                  f"{row['gflops_per_update']:>13.2f}  {row['device']}", flush=True)
+        if args.json:
+            with open(args.json, "w") as f:
+                json.dump(rows, f, indent=2)
+        return 0
     print(f"{'batch':>7} {'compile s':>10} {'actions/s':>12} {'physics steps/s':>16}  device")
     for batch in args.batch:
         row = bench_env(batch, args.steps)

@@ -55,7 +55,7 @@ def test_invalid_points_never_change_the_encoding(batch):
 
 
 def test_presets_give_their_feature_sizes(batch):
-    for name, size in (("cpu", 256), ("paper", 512)):
+    for name, size in (("cpu", 128), ("paper", 512)):
         model = PointNet2(pointnet2.PRESETS[name])
         xyz, valid = batch["points"][:2], batch["valid"][:2]
         feats = jnp.zeros(xyz.shape[:-1] + (0,))

@@ -49,12 +49,14 @@ PRESETS = {
         global_widths=(256, 256, 512),
         fc_widths=(1024, 512),
     ),
-    # The same structure at a quarter of the widths and half the samples, for CPU training (see docs/benchmarks.md).
+    # The same structure, smaller, for CPU training (chosen by `python -m gatac_jax.bench update`, see
+    # docs/benchmarks.md): 16 then 8 centres, 16 samples per ball, two layers per MLP. SA2 groups SA1's 16 centres,
+    # so more samples would only repeat them (GA-DDPG's 128 samples over 32 centres repeat each ~4 times).
     "cpu": PointNetConfig(
-        sa1=SetAbstraction(16, 0.02, 32, (32, 32, 64)),
-        sa2=SetAbstraction(16, 0.04, 32, (64, 64, 128)),
-        global_widths=(128, 128, 256),
-        fc_widths=(256, 256),
+        sa1=SetAbstraction(16, 0.02, 16, (16, 32)),
+        sa2=SetAbstraction(8, 0.04, 16, (32, 64)),
+        global_widths=(64, 128),
+        fc_widths=(128,),
     ),
 }
 
