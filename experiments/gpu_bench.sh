@@ -5,8 +5,14 @@
 set -euo pipefail
 out=${1:-${OUT:-/tmp/out}}
 mkdir -p "$out"
-python3 -m pip install -q --no-deps .wheels/*.whl 2>&1 | tail -2 || true
+# Install only what the image lacks: its own packages (numpy, scipy, typing_extensions, ...) stay as they are.
+for whl in .wheels/*.whl; do
+  name=$(basename "$whl" | cut -d- -f1)
+  python3 -m pip show -q "$name" >/dev/null 2>&1 || python3 -m pip install -q --no-deps "$whl" 2>&1 | tail -1
+done
 python3 -m pip install -q --no-deps --no-build-isolation -e . 2>&1 | tail -2 || true
 python3 -c "import jax, mujoco; from mujoco import mjx; print('jax', jax.__version__, jax.devices(), 'mujoco', mujoco.__version__)"
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv
 python3 -m gatac_jax.bench env --batch "${BATCHES:-1024,4096,16384}" --steps "${STEPS:-10}" --json "$out/bench_env_gpu.json"
+python3 -m gatac_jax.bench update --preset paper --batch 256,1024 --steps 20 --json "$out/bench_update_gpu_paper.json"
+python3 -m gatac_jax.bench update --preset cpu --batch 256 --steps 20 --json "$out/bench_update_gpu_cpu.json"
