@@ -10,7 +10,7 @@ for whl in .wheels/*.whl; do
   name=$(basename "$whl" | cut -d- -f1)
   python3 -m pip show -q "$name" >/dev/null 2>&1 || python3 -m pip install -q --no-deps "$whl" 2>&1 | tail -1
 done
-python3 -m pip install -q --no-deps --no-build-isolation -e . 2>&1 | tail -2 || true
+export PYTHONPATH="$PWD/src${PYTHONPATH:+:$PYTHONPATH}"  # no install needed: the package runs from the tree
 python3 -c "import jax, mujoco; from mujoco import mjx; print('jax', jax.__version__, jax.devices(), 'mujoco', mujoco.__version__)"
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv
 python3 -m gatac_jax.bench env --batch "${BATCHES:-1024,4096,16384}" --steps "${STEPS:-10}" --json "$out/bench_env_gpu.json"
