@@ -13,6 +13,7 @@ done
 export PYTHONPATH="$PWD/src${PYTHONPATH:+:$PYTHONPATH}"  # no install needed: the package runs from the tree
 python3 -c "import jax, mujoco; from mujoco import mjx; print('jax', jax.__version__, jax.devices(), 'mujoco', mujoco.__version__)"
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv
-python3 -m gatac_jax.bench env --batch "${BATCHES:-1024,4096,16384}" --steps "${STEPS:-10}" --json "$out/bench_env_gpu.json"
+python3 -m gatac_jax.bench env --batch 1024,4096,16384 --camera none,56x56 --steps 10 --json "$out/bench_env_gpu.json"
+python3 -m gatac_jax.bench env --batch 1024,4096 --camera 112x112 --steps 10 --json "$out/bench_env_gpu_112.json"
 python3 -m gatac_jax.bench update --preset paper --batch 256,1024 --steps 20 --json "$out/bench_update_gpu_paper.json"
 python3 -m gatac_jax.bench update --preset cpu --batch 256 --steps 20 --json "$out/bench_update_gpu_cpu.json"

@@ -34,35 +34,48 @@ def _parse_batches(text: str) -> list[int]:
     return batches
 
 
-def bench_env(batch: int, steps: int, seed: int = 0) -> dict:
+def _parse_cameras(text: str) -> list[str]:
+    cameras = [c.strip() for c in text.split(",") if c.strip()]
+    for c in cameras:
+        if c != "none" and not (len(c.split("x")) == 2 and all(p.isdigit() and int(p) > 0 for p in c.split("x"))):
+            raise argparse.ArgumentTypeError(f"--camera takes none or HxW (e.g. 56x56), got {c!r}")
+    return cameras
+
+
+def bench_env(batch: int, steps: int, camera_name: str = "none", seed: int = 0) -> dict:
     """Times the auto-resetting batched env step at one batch size; returns one JSON row."""
+    from gatac_jax.config import EnvConfig
     from gatac_jax.env.grasp import AutoReset, GraspEnv
     from gatac_jax.sim import objects
+    from gatac_jax.sim.camera import CameraConfig
 
-    env = AutoReset(GraspEnv(objects.TEST_BOX))
+    cam = None if camera_name == "none" else CameraConfig(*map(int, camera_name.split("x")))
+    env = AutoReset(GraspEnv(objects.TEST_BOX, EnvConfig(camera=cam)))
     limits = jnp.array([env.config.max_translation] * 3 + [env.config.max_rotation] * 3)
 
     @jax.jit
     def run(state, key):
         def body(s, k):
             a = jax.random.uniform(k, (batch, 6), minval=-1.0, maxval=1.0) * limits
-            return jax.vmap(env.step)(s, a), None
+            s = env.step(s, a)
+            return s, jnp.sum(s.done)
 
-        state, _ = jax.lax.scan(body, state, jax.random.split(key, steps))
-        return state
+        state, done = jax.lax.scan(body, state, jax.random.split(key, steps))
+        return state, jnp.sum(done)
 
-    state = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(seed), batch))
+    state = jax.jit(env.reset)(jax.random.split(jax.random.PRNGKey(seed), batch))
     key = jax.random.PRNGKey(seed + 1)
     t0 = time.perf_counter()
     compiled = run.lower(state, key).compile()
     compile_s = time.perf_counter() - t0
     jax.block_until_ready(compiled(state, key))  # warm-up run
     t0 = time.perf_counter()
-    out = jax.block_until_ready(compiled(state, jax.random.PRNGKey(seed + 2)))
+    out, resets = jax.block_until_ready(compiled(state, jax.random.PRNGKey(seed + 2)))
     elapsed = time.perf_counter() - t0
     if not bool(jnp.isfinite(out.data.qpos).all()):
         raise RuntimeError("non-finite physics state in the benchmark")
     actions_per_s = batch * steps / elapsed
+    rays = 0 if cam is None else cam.num_rays
     return {
         "bench": "env",
         "batch": batch,
@@ -71,7 +84,9 @@ def bench_env(batch: int, steps: int, seed: int = 0) -> dict:
         "seconds": round(elapsed, 3),
         "actions_per_s": round(actions_per_s, 1),
         "physics_steps_per_s": round(actions_per_s * env.env.n_substeps, 1),
-        "camera": "none",
+        "rays_per_s": round(actions_per_s * rays, 1),  # one capture per step (resets add theirs)
+        "episodes_finished": int(resets),
+        "camera": camera_name,
         "device": jax.devices()[0].device_kind,
         "jax": jax.__version__,
     }
@@ -134,6 +149,8 @@ def main(argv: list[str] | None = None) -> int:
     env_p.add_argument("--batch", type=_parse_batches, default=[16, 64, 256],
                        help="comma-separated batch sizes (default 16,64,256)")
     env_p.add_argument("--steps", type=int, default=20, help="timed env steps per batch size (default 20)")
+    env_p.add_argument("--camera", type=_parse_cameras, default=["none"],
+                       help="comma-separated cameras: none or HxW, e.g. none,56x56,112x112 (default none)")
     env_p.add_argument("--json", metavar="FILE", help="also write the rows as a JSON list to FILE")
     up = sub.add_parser("update", help="learner update throughput")
     up.add_argument("--preset", choices=["cpu", "paper"], default="cpu", help="encoder preset (default cpu)")
@@ -160,12 +177,14 @@ def main(argv: list[str] | None = None) -> int:
             with open(args.json, "w") as f:
                 json.dump(rows, f, indent=2)
         return 0
-    print(f"{'batch':>7} {'compile s':>10} {'actions/s':>12} {'physics steps/s':>16}  device")
-    for batch in args.batch:
-        row = bench_env(batch, args.steps)
-        rows.append(row)
-        print(f"{row['batch']:>7} {row['compile_s']:>10.1f} {row['actions_per_s']:>12.1f} "
-              f"{row['physics_steps_per_s']:>16.0f}  {row['device']}", flush=True)
+    print(f"{'camera':>8} {'batch':>7} {'compile s':>10} {'actions/s':>12} {'physics steps/s':>16} "
+          f"{'rays/s':>12}  device")
+    for cam in args.camera:
+        for batch in args.batch:
+            row = bench_env(batch, args.steps, cam)
+            rows.append(row)
+            print(f"{cam:>8} {row['batch']:>7} {row['compile_s']:>10.1f} {row['actions_per_s']:>12.1f} "
+                  f"{row['physics_steps_per_s']:>16.0f} {row['rays_per_s']:>12.0f}  {row['device']}", flush=True)
     if args.json:
         with open(args.json, "w") as f:
             json.dump(rows, f, indent=2)

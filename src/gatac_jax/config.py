@@ -9,6 +9,8 @@ from __future__ import annotations
 import dataclasses
 import math
 
+from gatac_jax.sim.camera import CameraConfig
+
 
 @dataclasses.dataclass(frozen=True)
 class EnvConfig:
@@ -40,12 +42,21 @@ class EnvConfig:
     lift_steps: int = 10
     lift_increment: float = 0.03  # m of world z per lift step
     success_height: float = 0.08  # m above the object's reset height after the lift
+    # Observation: wrist camera -> accumulated target points -> exactly num_points in the hand frame.
+    camera: CameraConfig | None = CameraConfig()  # None: no rays, an always-empty cloud
+    num_points: int = 1024
+    cloud_capacity: int = 4096  # world-frame accumulation buffer (points)
+    point_keep_ratio: float = 0.95  # keep 0.95^t of step t's new points
+    grasp_trigger: bool = True  # end the policy phase when the cage test fires
+    trigger_min_points: int = 50
 
     def __post_init__(self):
         if self.horizon < 1:
             raise ValueError(f"horizon must be >= 1, got {self.horizon}")
         if self.control_dt <= 0:
             raise ValueError(f"control_dt must be positive, got {self.control_dt}")
+        if self.num_points < 1 or self.cloud_capacity < 1:
+            raise ValueError("num_points and cloud_capacity must be >= 1")
         if self.reset_candidates < 1:
             raise ValueError(f"reset_candidates must be >= 1, got {self.reset_candidates}")
 

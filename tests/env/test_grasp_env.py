@@ -9,11 +9,14 @@ from gatac_jax.config import EnvConfig
 from gatac_jax.env import oracle
 from gatac_jax.env.grasp import CLOSE, LIFT, POLICY, AutoReset, GraspEnv
 from gatac_jax.sim import control, geometry, objects
+from gatac_jax.sim.camera import CameraConfig
 from gatac_jax.sim.scene import TABLE_TOP_Z
 
 BATCH = 4
 # A short policy phase keeps the tests cheap: 4 actions, then close (1) and lift (10): 15 env steps in all.
-CONFIG = EnvConfig(horizon=4)
+# A 24 x 24 camera keeps ray casting cheap on the CPU. The grasp trigger is off: these tests close the gripper at
+# the oracle's grasp pose, not where the cage test would fire (tests/sim/test_camera.py covers the trigger).
+CONFIG = EnvConfig(horizon=4, camera=CameraConfig(24, 24), grasp_trigger=False)
 
 
 class Compiled:
@@ -151,7 +154,7 @@ def test_vmapped_batch_equals_single_runs(box):
 
 def test_autoreset_starts_a_new_episode_and_reports_the_old_one(box):
     env = AutoReset(box.env)
-    reset, step = jax.jit(jax.vmap(env.reset)), jax.jit(jax.vmap(env.step))
+    reset, step = jax.jit(env.reset), jax.jit(env.step)
     state = reset(box.keys(8))
     first_start = np.asarray(state.info["object_start"])
     dones = []
@@ -182,4 +185,4 @@ def test_no_nan_in_200_random_episodes(box):
 
 def test_non_multiple_control_period_is_rejected():
     with pytest.raises(ValueError, match="not a multiple"):
-        GraspEnv(objects.TEST_BOX, EnvConfig(control_dt=0.1234))
+        GraspEnv(objects.TEST_BOX, EnvConfig(control_dt=0.1234, camera=None))

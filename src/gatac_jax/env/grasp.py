@@ -4,6 +4,9 @@ Episode (GA-DDPG, `ga_ddpg.md` §2): up to `horizon` policy actions (6-D hand-fr
 a scripted grasp: one 0.15 s close of the fingers and `lift_steps` lifts of 3 cm. Success: after the lift the
 object is more than 8 cm above its reset height; reward 1 on the final step of a successful episode, else 0.
 
+The policy phase also ends early when the wrist camera's accumulated point cloud passes Handover-Sim's cage test
+(enough target points between the fingers), or when the object falls off the table (done, no grasp).
+
 The scripted grasp runs as ordinary env steps (phases CLOSE and LIFT, during which the action is ignored), so
 every `step` costs the same 0.15 s of physics. This is what keeps the batch efficient under `vmap`: a scripted
 close-and-lift inside one step would be paid by every env at every step, since `lax.cond` becomes a select.
@@ -25,7 +28,8 @@ import numpy as np
 from mujoco import mjx
 
 from gatac_jax.config import EnvConfig
-from gatac_jax.sim import control, geometry, panda_dh
+from gatac_jax.env import pointcloud
+from gatac_jax.sim import camera, control, geometry, panda_dh
 from gatac_jax.sim.ik import dls_ik
 from gatac_jax.sim.objects import ObjectSpec
 from gatac_jax.sim.scene import READY_QPOS, ROBOT_BASE_POS, TABLE_TOP_Z, SceneIndex, build_model, put_model
@@ -42,7 +46,9 @@ class State:
     metrics: dict of () float32 for logging. info: dict with
       step (policy actions taken), phase (POLICY / CLOSE / LIFT), lift_count, policy_step (bool: this step
       executed the action), success (bool, set at the end of the lift), fell (bool), object_start (3,) m,
-      reset_ok (bool: the initial hand pose passed the reachability check), key (PRNG key).
+      reset_ok (bool: the initial hand pose passed the reachability check), key (PRNG key), cloud (the
+      world-frame accumulation buffer: points (C, 3), valid (C,)).
+    obs: points (N, 3) target points in the hand frame (m), valid (N,), empty (), remaining_steps ().
     """
 
     data: mjx.Data
@@ -109,6 +115,7 @@ class GraspEnv:
         data = self._data_template.replace(qpos=qpos, ctrl=ctrl)
         data = mjx.forward(self.mjx_model, data)
 
+        key, k_obs = jax.random.split(key)
         info = {
             "step": jnp.zeros((), jnp.int32),
             "phase": jnp.full((), POLICY, jnp.int32),
@@ -119,11 +126,13 @@ class GraspEnv:
             "object_start": obj_pos,
             "reset_ok": reset_ok,
             "key": key,
+            "cloud": pointcloud.init_buffer(cfg.cloud_capacity),
         }
+        info, obs = self._observe(data, info, k_obs)
         zero = jnp.zeros((), jnp.float32)
         return State(
             data=data,
-            obs=self._observe(data, info),
+            obs=obs,
             reward=zero,
             done=jnp.zeros((), bool),
             metrics={"success": zero, "fell": zero},
@@ -203,7 +212,9 @@ class GraspEnv:
         obj_z = new_data.qpos[idx.object_qpos + 2]
         fell = in_policy & (obj_z < TABLE_TOP_Z)
         step_count = info["step"] + in_policy.astype(jnp.int32)
-        trigger = self._grasp_trigger(new_data, info)
+        key, k_obs = jax.random.split(info["key"])
+        obs_info, obs = self._observe(new_data, dict(info, step=step_count, key=key), k_obs)
+        trigger = cfg.grasp_trigger & pointcloud.cage_trigger(obs["points"], obs["valid"], cfg.trigger_min_points)
         policy_over = in_policy & ~fell & ((step_count >= cfg.horizon) | trigger)
         lift_count = info["lift_count"] + in_lift.astype(jnp.int32)
         lift_done = in_lift & (lift_count >= cfg.lift_steps)
@@ -211,11 +222,11 @@ class GraspEnv:
         done = fell | lift_done
         next_phase = jnp.where(policy_over, CLOSE, jnp.where(in_close, LIFT, phase))
 
-        new_info = dict(info, step=step_count, phase=next_phase, lift_count=lift_count, policy_step=in_policy,
-                        success=success, fell=fell)
+        new_info = dict(obs_info, phase=next_phase, lift_count=lift_count, policy_step=in_policy, success=success,
+                        fell=fell)
         new_state = State(
             data=new_data,
-            obs=self._observe(new_data, new_info),
+            obs=obs,
             reward=success.astype(jnp.float32),
             done=done,
             metrics={"success": success.astype(jnp.float32), "fell": fell.astype(jnp.float32)},
@@ -224,44 +235,70 @@ class GraspEnv:
         # A finished episode stays as it ended.
         return jax.tree.map(lambda old, new: jnp.where(state.done, old, new), state, new_state)
 
-    def _grasp_trigger(self, data: mjx.Data, info: dict[str, Any]) -> jax.Array:
-        """Early grasp trigger; the point-cloud cage test of the camera issue plugs in here. None yet."""
-        del data, info
-        return jnp.zeros((), bool)
+    def _observe(self, data: mjx.Data, info: dict[str, Any], key: jax.Array):
+        """Casts the wrist camera, accumulates the target points and builds the observation.
 
-    def _observe(self, data: mjx.Data, info: dict[str, Any]) -> dict[str, jax.Array]:
-        """Observation placeholder until the wrist camera exists: the remaining policy steps."""
-        del data
-        remaining = jnp.maximum(self.config.horizon - info["step"], 0).astype(jnp.float32)
-        return {"remaining_steps": remaining}
+        Returns (info with the updated world-frame point buffer, obs) where obs holds
+        points (N, 3) hand frame m, valid (N,), empty () (no target point seen yet) and remaining_steps ().
+        """
+        cfg = self.config
+        k_keep, k_reg = jax.random.split(key)
+        if cfg.camera is None:  # no camera: an always-empty cloud (benchmarks of the physics alone)
+            hits_hand, hit = jnp.zeros((1, 3)), jnp.zeros((1,), bool)
+        else:
+            hits_hand, hit = camera.capture(self.mjx_model, data, self.index, cfg.camera)
+        pos, rot = control.hand_pose(data, self.index)
+        cloud = pointcloud.accumulate(info["cloud"], pos + hits_hand @ rot.T, hit, info["step"], k_keep,
+                                      cfg.point_keep_ratio)
+        points, valid = pointcloud.regularise(pointcloud.to_frame(cloud["points"], pos, rot), cloud["valid"],
+                                              cfg.num_points, k_reg)
+        remaining = jnp.maximum(cfg.horizon - info["step"], 0).astype(jnp.float32)
+        obs = {"points": points, "valid": valid, "empty": ~valid[0], "remaining_steps": remaining}
+        return dict(info, cloud=cloud), obs
 
 
 class AutoReset:
-    """Wraps an env so that a finished episode is replaced by a fresh one within the same `step`.
+    """Batched auto-reset: `reset(keys (B, 2))` and `step(states, actions (B, 6))` over a leading batch axis.
 
-    The returned state keeps `done`, `reward`, `metrics` and `info["success"]` of the finished episode (so a learner
-    sees the terminal transition), while its `data`, `obs` and the rest of `info` already belong to the new episode.
-    The new episode's randomness comes from the key carried in `info`.
+    Finished episodes are replaced by fresh ones within the same `step`. The returned state keeps `done`, `reward`,
+    `metrics` and `info["success"]` / `info["fell"]` of the finished episode (so a learner sees the terminal
+    transition), while its `data`, `obs` and the rest of `info` already belong to the new episode. The new
+    episode's randomness comes from the key carried in `info`.
+
+    It works on the whole batch rather than under `vmap` so that the resets (IK sampling and a camera capture) are
+    computed only on steps where some episode ended: a batch-level `lax.cond` on `any(done)` stays a real branch,
+    whereas inside `vmap` every env would pay for a reset at every step.
     """
 
     def __init__(self, env: GraspEnv):
         self.env = env
         self.config = env.config
+        self._reset = jax.vmap(env.reset)
+        self._step = jax.vmap(env.step)
 
-    def reset(self, key: jax.Array) -> State:
-        return self.env.reset(key)
-
-    def object_pose(self, data: mjx.Data) -> tuple[jax.Array, jax.Array]:
-        """World position (3,) m and wxyz quaternion (4,) of the object."""
-        i = self.index.object_qpos
-        return data.qpos[i : i + 3], data.qpos[i + 3 : i + 7]
+    def reset(self, keys: jax.Array) -> State:
+        return self._reset(keys)
 
     def step(self, state: State, action: jax.Array) -> State:
         state = state.replace(done=jnp.zeros_like(state.done))
-        stepped = self.env.step(state, action)
-        key, reset_key = jax.random.split(stepped.info["key"])
-        fresh = self.env.reset(reset_key)
-        fresh_info = dict(fresh.info, success=stepped.info["success"], fell=stepped.info["fell"])
-        fresh = fresh.replace(info=fresh_info, reward=stepped.reward, done=stepped.done, metrics=stepped.metrics)
-        merged = jax.tree.map(lambda f, s: jnp.where(stepped.done, f, s), fresh, stepped)
-        return merged.replace(info=dict(merged.info, key=jnp.where(stepped.done, fresh.info["key"], key)))
+        stepped = self._step(state, action)
+        keys = jax.vmap(jax.random.split)(stepped.info["key"])  # (B, 2, 2)
+        carry_key, reset_key = keys[:, 0], keys[:, 1]
+
+        def with_resets(stepped):
+            fresh = self._reset(reset_key)
+            fresh_info = dict(fresh.info, success=stepped.info["success"], fell=stepped.info["fell"])
+            fresh = fresh.replace(info=fresh_info, reward=stepped.reward, done=stepped.done, metrics=stepped.metrics)
+
+            def pick(f, s):
+                mask = stepped.done.reshape(stepped.done.shape + (1,) * (s.ndim - 1))
+                return jnp.where(mask, f, s)
+
+            merged = jax.tree.map(pick, fresh, stepped)
+            key = jnp.where(stepped.done[:, None], fresh.info["key"], carry_key)
+            return merged.replace(info=dict(merged.info, key=key))
+
+        def without(stepped):
+            return stepped.replace(info=dict(stepped.info, key=carry_key))
+
+        return jax.lax.cond(jnp.any(stepped.done), with_resets, without, stepped)

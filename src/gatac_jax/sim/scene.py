@@ -51,12 +51,19 @@ class SceneIndex:
     object_body: int
     object_geoms: tuple[int, ...]
     tcp_site: int
+    camera: int
     arm_lower: tuple[float, ...]
     arm_upper: tuple[float, ...]
 
 
 def build_model(obj: ObjectSpec) -> tuple[mujoco.MjModel, SceneIndex]:
-    """Compiles the tabletop scene with `obj` as its free-floating target object.
+    """Compiles the tabletop scene with `obj` as its free-floating target object (see `build_spec`)."""
+    model = build_spec(obj).compile()
+    return model, index_model(model)
+
+
+def build_spec(obj: ObjectSpec) -> mujoco.MjSpec:
+    """The tabletop scene as an MjSpec, with `obj` as its free-floating target object, ready to extend or compile.
 
     The object body is named "object"; its parts become geoms "object_part{i}" with a uniform density that gives
     `obj.mass`, so MuJoCo derives its centre of mass and inertia from the parts.
@@ -93,11 +100,11 @@ def build_model(obj: ObjectSpec) -> tuple[mujoco.MjModel, SceneIndex]:
             rgba=[0.85, 0.35, 0.2, 1.0],
             group=0,
         )
-    model = spec.compile()
-    return model, _index(model)
+    return spec
 
 
-def _index(model: mujoco.MjModel) -> SceneIndex:
+def index_model(model: mujoco.MjModel) -> SceneIndex:
+    """Static indices of a model compiled from `build_spec`."""
     def jid(name):
         return mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, name)
 
@@ -116,6 +123,7 @@ def _index(model: mujoco.MjModel) -> SceneIndex:
         object_body=obj_body,
         object_geoms=tuple(int(g) for g in np.flatnonzero(model.geom_bodyid == obj_body)),
         tcp_site=mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, "tcp"),
+        camera=mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, "wrist"),
         arm_lower=tuple(float(model.jnt_range[j, 0]) for j in arm),
         arm_upper=tuple(float(model.jnt_range[j, 1]) for j in arm),
     )

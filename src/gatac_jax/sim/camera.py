@@ -1,0 +1,74 @@
+"""Wrist depth camera by ray casting (`mjx.ray`), returning target-object points in the hand frame.
+
+A pinhole grid of H x W rays (vertical FOV 90 deg, near 0.035 m, far 2.0 m; GA-DDPG's camera, `panda_params.md`
+§7) starts at the camera mount (0.036, 0, 0.036) in the hand frame. Pixel (row v, column u) looks along the hand
+direction ((cy - v) / f, (u - cx) / f, 1): image right is hand +y, image down is hand -x, depth is hand +z. Because
+the direction's z component is 1, the ray parameter `mjx.ray` returns is the z-depth.
+
+Rays see geom group 0 only (robot links, fingers, table, object; the floor is group 1, so it costs nothing) and skip
+the hand body itself: the camera sits inside the palm capsule, which would otherwise blind it. Every other geom
+occludes for real, since a ray stops at the first geom it hits; a hit counts as a point only if that geom belongs
+to the target object (segmentation).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from mujoco import mjx
+
+from gatac_jax.sim.scene import SceneIndex
+
+CAMERA_OFFSET = (0.036, 0.0, 0.036)  # m, in the hand frame
+VISIBLE_GROUPS = (1, 0, 0, 0, 0, 0)
+
+
+@dataclasses.dataclass(frozen=True)
+class CameraConfig:
+    height: int = 112
+    width: int = 112
+    fovy_deg: float = 90.0
+    near: float = 0.035
+    far: float = 2.0
+
+    def __post_init__(self):
+        if self.height < 1 or self.width < 1:
+            raise ValueError(f"camera resolution must be positive, got {self.height}x{self.width}")
+
+    @property
+    def num_rays(self) -> int:
+        return self.height * self.width
+
+
+def ray_directions(config: CameraConfig) -> np.ndarray:
+    """(H*W, 3) hand-frame ray directions with unit z, through the pixel centres, row-major."""
+    f = 0.5 * config.height / math.tan(math.radians(config.fovy_deg) / 2.0)
+    v, u = np.meshgrid(np.arange(config.height) + 0.5, np.arange(config.width) + 0.5, indexing="ij")
+    dirs = np.stack([(0.5 * config.height - v) / f, (u - 0.5 * config.width) / f, np.ones_like(u)], axis=-1)
+    return dirs.reshape(-1, 3).astype(np.float32)
+
+
+def capture(model: mjx.Model, data: mjx.Data, index: SceneIndex, config: CameraConfig) -> tuple[jax.Array, jax.Array]:
+    """Casts the camera's rays in the current state.
+
+    Returns (points (H*W, 3) hit points in the hand frame, m; hit (H*W,) True where the ray's first geom is the
+    target object within [near, far]). Points where hit is False are undefined (zeros).
+    """
+    hand_pos, hand_rot = data.xpos[index.hand_body], data.xmat[index.hand_body]
+    dirs = jnp.asarray(ray_directions(config))
+    origin_hand = jnp.asarray(CAMERA_OFFSET)
+    origin = hand_pos + hand_rot @ origin_hand
+
+    def cast(direction):
+        return mjx.ray(model, data, origin, hand_rot @ direction, geomgroup=VISIBLE_GROUPS,
+                       bodyexclude=index.hand_body)
+
+    depth, geom = jax.vmap(cast)(dirs)
+    on_object = jnp.isin(geom, jnp.asarray(index.object_geoms))
+    hit = on_object & (depth >= config.near) & (depth <= config.far)
+    points = origin_hand + jnp.where(hit, depth, 0.0)[:, None] * dirs
+    return jnp.where(hit[:, None], points, 0.0), hit
