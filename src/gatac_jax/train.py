@@ -1,7 +1,7 @@
 """`python -m gatac_jax.train`: the main job.
 
-The learner (BC / GA-DDPG / GA-TAC) is not built yet. Until it is, this command runs the environment demo: a batch
-of tabletop episodes in which the scripted oracle (`env/oracle.py`) grasps a 5 x 5 x 10 cm box from the top and a
+Training is not built yet: the learner core exists (`gatac_jax.learn`), the expert and the training loop do not.
+Until they do, this command runs the environment demo: a batch of tabletop episodes in which the scripted oracle (`env/oracle.py`) grasps a 5 x 5 x 10 cm box from the top and a
 can from the side, starting from GA-DDPG's random initial hand poses, and reports how many it lifted.
 """
 
@@ -68,7 +68,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.num_envs < 1 or args.horizon < 1:
         parser.error("--num-envs and --horizon must be >= 1")
     enable_compilation_cache()
-    print("gatac-jax: training is not implemented yet (learner and expert issues pending).")
+    print("gatac-jax: training is not implemented yet (the expert and the training loop are pending).")
     print(f"Environment demo on {jax.devices()[0].device_kind}: scripted oracle grasps from random initial poses")
     run_oracle_demo(args.num_envs, args.seed, args.horizon)
     return 0
