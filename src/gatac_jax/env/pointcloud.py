@@ -23,7 +23,8 @@ def accumulate(buffer: dict[str, jax.Array], new_world: jax.Array, new_valid: ja
     count = jnp.sum(new_valid)
     keep = jnp.floor(keep_ratio ** step.astype(jnp.float32) * count).astype(jnp.int32)
     priority = jnp.where(new_valid, jax.random.uniform(key, new_valid.shape), 2.0)
-    rank = jnp.argsort(jnp.argsort(priority))  # 0 = first of a random order of the valid points
+    order = jnp.argsort(priority)  # a random order of the valid points, invalid last
+    rank = jnp.zeros_like(order).at[order].set(jnp.arange(order.shape[0]))  # one sort, not two (hot path)
     kept = new_valid & (rank < keep)
     points = jnp.concatenate([new_world, buffer["points"]])
     valid = jnp.concatenate([kept, buffer["valid"]])
