@@ -42,15 +42,20 @@ def _parse_cameras(text: str) -> list[str]:
     return cameras
 
 
-def bench_env(batch: int, steps: int, camera_name: str = "none", seed: int = 0) -> dict:
-    """Times the auto-resetting batched env step at one batch size; returns one JSON row."""
+def bench_env(batch: int, steps: int, camera_name: str = "none", seed: int = 0, objects_name: str = "box") -> dict:
+    """Times the auto-resetting batched env step at one batch size; returns one JSON row.
+
+    objects_name: "box" (one 5 x 5 x 10 cm box: one object slot) or "train" (the 500 procedural shapes, a
+    different one per env: the training layout of 8 slots)."""
     from gatac_jax.config import EnvConfig
     from gatac_jax.env.grasp import AutoReset, GraspEnv
+    from gatac_jax.objects import library
     from gatac_jax.sim import objects
     from gatac_jax.sim.camera import CameraConfig
 
     cam = None if camera_name == "none" else CameraConfig(*map(int, camera_name.split("x")))
-    env = AutoReset(GraspEnv(objects.TEST_BOX, EnvConfig(camera=cam)))
+    objs = objects.TEST_BOX if objects_name == "box" else library.object_set(objects_name)
+    env = AutoReset(GraspEnv(objs, EnvConfig(camera=cam)))
     limits = jnp.array([env.config.max_translation] * 3 + [env.config.max_rotation] * 3)
 
     @jax.jit
@@ -78,6 +83,7 @@ def bench_env(batch: int, steps: int, camera_name: str = "none", seed: int = 0) 
     rays = 0 if cam is None else cam.num_rays
     return {
         "bench": "env",
+        "objects": objects_name,
         "batch": batch,
         "steps": steps,
         "compile_s": round(compile_s, 2),
@@ -151,6 +157,8 @@ def main(argv: list[str] | None = None) -> int:
     env_p.add_argument("--steps", type=int, default=20, help="timed env steps per batch size (default 20)")
     env_p.add_argument("--camera", type=_parse_cameras, default=["none"],
                        help="comma-separated cameras: none or HxW, e.g. none,56x56,112x112 (default none)")
+    env_p.add_argument("--objects", choices=["box", "train", "ycb"], default="box",
+                       help="box: one box in every env; train/ycb: a different object per env (default box)")
     env_p.add_argument("--json", metavar="FILE", help="also write the rows as a JSON list to FILE")
     up = sub.add_parser("update", help="learner update throughput")
     up.add_argument("--preset", choices=["cpu", "paper"], default="cpu", help="encoder preset (default cpu)")
@@ -181,7 +189,7 @@ def main(argv: list[str] | None = None) -> int:
           f"{'rays/s':>12}  device")
     for cam in args.camera:
         for batch in args.batch:
-            row = bench_env(batch, args.steps, cam)
+            row = bench_env(batch, args.steps, cam, objects_name=args.objects)
             rows.append(row)
             print(f"{cam:>8} {row['batch']:>7} {row['compile_s']:>10.1f} {row['actions_per_s']:>12.1f} "
                   f"{row['physics_steps_per_s']:>16.0f} {row['rays_per_s']:>12.0f}  {row['device']}", flush=True)

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+from collections.abc import Sequence
 from typing import Any
 
 import jax
@@ -27,7 +28,7 @@ from mujoco import mjx
 
 from gatac_jax.config import EnvConfig
 from gatac_jax.env import pointcloud
-from gatac_jax.sim import camera, control, geometry, panda_dh
+from gatac_jax.sim import camera, control, geometry, object_table, panda_dh
 from gatac_jax.sim.ik import dls_ik
 from gatac_jax.sim.objects import ObjectSpec
 from gatac_jax.sim.scene import READY_QPOS, ROBOT_BASE_POS, TABLE_TOP_Z, build_model, put_model
@@ -42,7 +43,7 @@ class State:
 
     data: MJX physics state. obs: observation dict. reward: () float32. done: () bool.
     metrics: dict of () float32 for logging. info: dict with
-      step (policy actions taken), phase (POLICY / CLOSE / LIFT), lift_count, policy_step (bool: this step
+      object_id (index into the env's objects), step (policy actions taken), phase (POLICY / CLOSE / LIFT), lift_count, policy_step (bool: this step
       executed the action), success (bool, set at the end of the lift), fell (bool), object_start (3,) m,
       reset_ok (bool: the initial hand pose passed the reachability check), key (PRNG key), cloud (the
       world-frame accumulation buffer: points (C, 3), valid (C,)).
@@ -61,33 +62,53 @@ class State:
 
 
 class GraspEnv:
-    """Panda + table + one target object. Methods are pure and jit/vmap-able; the instance only holds constants."""
+    """Panda + table + one target object per env. Methods are pure and jit/vmap-able; the instance holds constants.
 
-    def __init__(self, obj: ObjectSpec, config: EnvConfig = EnvConfig()):
+    `objects` is one object or several; with several, each episode draws one (or is given one), and a vmapped
+    batch holds different objects in one compiled program through per-env model fields (`sim/object_table.py`).
+    """
+
+    def __init__(self, objects: ObjectSpec | Sequence[ObjectSpec], config: EnvConfig = EnvConfig()):
         self.config = config
-        self.object = obj
-        self.mj_model, self.index = build_model(obj)
+        self.objects = (objects,) if isinstance(objects, ObjectSpec) else tuple(objects)
+        if not self.objects:
+            raise ValueError("GraspEnv needs at least one object")
+        self.mj_model, self.index = build_model(object_table.template_object(self.objects))
         self.mjx_model = put_model(self.mj_model)
+        self.table = object_table.build_table(self.objects)
         timestep = float(self.mj_model.opt.timestep)
         self.n_substeps = int(round(config.control_dt / timestep))
         if abs(self.n_substeps * timestep - config.control_dt) > 1e-9:
             raise ValueError(f"control_dt {config.control_dt} is not a multiple of the timestep {timestep}")
-        self._rest_height = obj.rest_height
         self._data_template = mjx.make_data(self.mjx_model)
 
+    @property
+    def num_objects(self) -> int:
+        return len(self.objects)
+
+    def model(self, object_id: jax.Array) -> mjx.Model:
+        """The MJX model holding object `object_id` (the shared model when there is one object)."""
+        idx = self.index
+        return object_table.model_for(self.mjx_model, self.table, idx.object_geoms, idx.object_body,
+                                      idx.object_dof, object_id)
+
     # ------------------------------------------------------------------ reset
-    def reset(self, key: jax.Array) -> State:
-        """Places the object at a random pose on the table and the hand at a random reachable pose looking at it."""
+    def reset(self, key: jax.Array, object_id: jax.Array | None = None) -> State:
+        """Places an object (`object_id`, or one drawn uniformly) at a random pose on the table and the hand at a
+        random reachable pose looking at it."""
         cfg = self.config
-        key, k_xy, k_yaw, k_hand = jax.random.split(key, 4)
+        key, k_xy, k_yaw, k_hand, k_obj = jax.random.split(key, 5)
+        if object_id is None:
+            object_id = jax.random.randint(k_obj, (), 0, self.num_objects)
+        object_id = jnp.asarray(object_id, jnp.int32)
         xy = jax.random.uniform(
             k_xy, (2,), minval=jnp.array([cfg.object_x[0], cfg.object_y[0]]),
             maxval=jnp.array([cfg.object_x[1], cfg.object_y[1]]),
         )
-        obj_pos = jnp.array([xy[0], xy[1], TABLE_TOP_Z + self._rest_height])
+        obj_pos = jnp.array([xy[0], xy[1], TABLE_TOP_Z + self.table.rest_height[object_id]])
         obj_quat = geometry.yaw_quat_wxyz(jax.random.uniform(k_yaw, (), minval=-jnp.pi, maxval=jnp.pi))
         q_arm, reset_ok = self._sample_arm_configuration(k_hand, obj_pos)
-        return self._initial_state(key, q_arm, obj_pos, obj_quat, reset_ok)
+        return self._initial_state(key, object_id, q_arm, obj_pos, obj_quat, reset_ok)
 
     def with_hand_pose(self, state: State, hand_pos: jax.Array, hand_rot: jax.Array) -> State:
         """Restarts `state`'s episode with the object where it started and the hand at a given world pose.
@@ -99,9 +120,10 @@ class GraspEnv:
         q_arm, pos_err, rot_err = self._solve_from_ready(hand_pos, hand_rot, 4 * self.config.reset_ik_iterations)
         ok = (pos_err < self.config.reset_tolerance_m) & (rot_err < self.config.reset_tolerance_rad)
         obj_quat = state.data.qpos[idx.object_qpos + 3 : idx.object_qpos + 7]
-        return self._initial_state(state.info["key"], q_arm, state.info["object_start"], obj_quat, ok)
+        return self._initial_state(state.info["key"], state.info["object_id"], q_arm, state.info["object_start"],
+                                   obj_quat, ok)
 
-    def _initial_state(self, key, q_arm, obj_pos, obj_quat, reset_ok) -> State:
+    def _initial_state(self, key, object_id, q_arm, obj_pos, obj_quat, reset_ok) -> State:
         cfg, idx = self.config, self.index
         qpos = jnp.asarray(self.mj_model.qpos0, dtype=jnp.float32)
         qpos = qpos.at[jnp.asarray(idx.arm_qpos)].set(q_arm)
@@ -111,10 +133,12 @@ class GraspEnv:
         ctrl = jnp.zeros(self.mj_model.nu).at[jnp.asarray(idx.arm_actuators)].set(q_arm)
         ctrl = ctrl.at[idx.gripper_actuator].set(cfg.gripper_open)
         data = self._data_template.replace(qpos=qpos, ctrl=ctrl)
-        data = mjx.forward(self.mjx_model, data)
+        model = self.model(object_id)
+        data = mjx.forward(model, data)
 
         key, k_obs = jax.random.split(key)
         info = {
+            "object_id": object_id,
             "step": jnp.zeros((), jnp.int32),
             "phase": jnp.full((), POLICY, jnp.int32),
             "lift_count": jnp.zeros((), jnp.int32),
@@ -126,7 +150,7 @@ class GraspEnv:
             "key": key,
             "cloud": pointcloud.init_buffer(cfg.cloud_capacity),
         }
-        info, obs = self._observe(data, info, k_obs)
+        info, obs = self._observe(model, data, info, k_obs)
         zero = jnp.zeros((), jnp.float32)
         return State(
             data=data,
@@ -189,6 +213,7 @@ class GraspEnv:
         it is clipped to the limits, and ignored during the scripted close and lift."""
         cfg, idx = self.config, self.index
         data, info = state.data, state.info
+        model = self.model(info["object_id"])
         phase = info["phase"]
         in_policy, in_close, in_lift = phase == POLICY, phase == CLOSE, phase == LIFT
 
@@ -199,19 +224,19 @@ class GraspEnv:
         lift_pos = pos + jnp.array([0.0, 0.0, cfg.lift_increment])
         target_pos = jnp.where(in_lift, lift_pos, policy_pos)
         target_rot = jnp.where(in_lift, rot, policy_rot)
-        q_ik, _, _ = control.solve_ik(self.mjx_model, data, idx, target_pos, target_rot, cfg.ik_iterations,
+        q_ik, _, _ = control.solve_ik(model, data, idx, target_pos, target_rot, cfg.ik_iterations,
                                       cfg.ik_damping)
         q_now = data.qpos[jnp.asarray(idx.arm_qpos)]
         q_target = jnp.where(in_close, q_now, q_ik)
         gripper = jnp.where(in_policy, cfg.gripper_open, 0.0)
-        new_data = control.simulate_action(self.mjx_model, data, idx, q_target, gripper, self.n_substeps,
+        new_data = control.simulate_action(model, data, idx, q_target, gripper, self.n_substeps,
                                            cfg.ramp_fraction)
 
         obj_z = new_data.qpos[idx.object_qpos + 2]
         fell = in_policy & (obj_z < TABLE_TOP_Z)
         step_count = info["step"] + in_policy.astype(jnp.int32)
         key, k_obs = jax.random.split(info["key"])
-        obs_info, obs = self._observe(new_data, dict(info, step=step_count, key=key), k_obs)
+        obs_info, obs = self._observe(model, new_data, dict(info, step=step_count, key=key), k_obs)
         trigger = cfg.grasp_trigger & pointcloud.cage_trigger(obs["points"], obs["valid"], cfg.trigger_min_points)
         policy_over = in_policy & ~fell & ((step_count >= cfg.horizon) | trigger)
         lift_count = info["lift_count"] + in_lift.astype(jnp.int32)
@@ -233,7 +258,7 @@ class GraspEnv:
         # A finished episode stays as it ended.
         return jax.tree.map(lambda old, new: jnp.where(state.done, old, new), state, new_state)
 
-    def _observe(self, data: mjx.Data, info: dict[str, Any], key: jax.Array):
+    def _observe(self, model: mjx.Model, data: mjx.Data, info: dict[str, Any], key: jax.Array):
         """Casts the wrist camera, accumulates the target points and builds the observation.
 
         Returns (info with the updated world-frame point buffer, obs) where obs holds
@@ -244,7 +269,7 @@ class GraspEnv:
         if cfg.camera is None:  # no camera: an always-empty cloud (benchmarks of the physics alone)
             hits_hand, hit = jnp.zeros((1, 3)), jnp.zeros((1,), bool)
         else:
-            hits_hand, hit = camera.capture(self.mjx_model, data, self.index, cfg.camera)
+            hits_hand, hit = camera.capture(model, data, self.index, cfg.camera)
         pos, rot = control.hand_pose(data, self.index)
         cloud = pointcloud.accumulate(info["cloud"], pos + hits_hand @ rot.T, hit, info["step"], k_keep,
                                       cfg.point_keep_ratio)

@@ -63,14 +63,20 @@ def build_model(obj: ObjectSpec) -> tuple[mujoco.MjModel, SceneIndex]:
 
 
 def build_spec(obj: ObjectSpec) -> mujoco.MjSpec:
-    """The tabletop scene as an MjSpec, with `obj` as its free-floating target object, ready to extend or compile.
-
-    The object body is named "object"; its parts become geoms "object_part{i}" with a uniform density that gives
-    `obj.mass`, so MuJoCo derives its centre of mass and inertia from the parts.
-    """
+    """The tabletop scene as an MjSpec, with `obj` as its free-floating target object (see `add_object_body`)."""
     spec = mujoco.MjSpec.from_file(str(SCENE_XML))
     spec.body("link0").pos = ROBOT_BASE_POS
-    body = spec.worldbody.add_body(name="object", pos=[0.45, 0.0, TABLE_TOP_Z + obj.rest_height])
+    add_object_body(spec, obj, pos=(0.45, 0.0, TABLE_TOP_Z + obj.rest_height))
+    return spec
+
+
+def add_object_body(spec: mujoco.MjSpec, obj: ObjectSpec, pos: tuple[float, float, float]) -> mujoco.MjsBody:
+    """Adds `obj` to `spec`'s world as a free body named "object" at `pos` (m); returns the body.
+
+    Its parts become geoms "object_part{i}" with the uniform density that gives `obj.mass`, so MuJoCo derives the
+    centre of mass and inertia from the parts.
+    """
+    body = spec.worldbody.add_body(name="object", pos=list(pos))
     body.add_freejoint(name="object_free")
     for i, part in enumerate(obj.parts):
         geom_type = {
@@ -100,7 +106,7 @@ def build_spec(obj: ObjectSpec) -> mujoco.MjSpec:
             rgba=[0.85, 0.35, 0.2, 1.0],
             group=0,
         )
-    return spec
+    return body
 
 
 def index_model(model: mujoco.MjModel) -> SceneIndex:

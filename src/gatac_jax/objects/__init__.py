@@ -1,0 +1,1 @@
+"""Target objects: the procedural training distribution, the YCB proxies, mesh import and the cached library."""

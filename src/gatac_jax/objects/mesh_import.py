@@ -1,0 +1,125 @@
+"""Import of user meshes (OBJ/STL/PLY/GLB, a file or a folder) as target objects.
+
+Each file is loaded with trimesh, validated (finite, non-degenerate, watertight or repairable), scaled to metres by
+an explicit `scale`, centred on its footprint, and split into convex parts: by CoACD when the optional
+`decomposition` extra is installed, else by its convex hull (with a warning). The parts become MJX mesh geoms
+(hulls capped at `MAX_HULL_VERTICES`, as MJX's convex collider needs, `mjx_notes.md` §4.1). Any problem raises
+`MeshImportError` whose one-line message names the file and the problem.
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import numpy as np
+import trimesh
+
+from gatac_jax.sim.objects import ObjectSpec, Part
+
+MESH_SUFFIXES = (".obj", ".stl", ".ply", ".glb", ".gltf")
+MAX_HULL_VERTICES = 32
+MIN_EXTENT, MAX_EXTENT = 0.01, 0.5  # m: what a table-top gripper can sensibly grasp
+DEFAULT_DENSITY = 400.0  # kg/m^3
+
+log = logging.getLogger(__name__)
+
+
+class MeshImportError(ValueError):
+    """A mesh file that cannot become an object; the message is one line naming the file."""
+
+
+def mesh_files(path: str | Path) -> list[Path]:
+    """The mesh files at `path` (a file, or every mesh file in a folder, sorted)."""
+    path = Path(path)
+    if path.is_dir():
+        files = sorted(p for p in path.iterdir() if p.suffix.lower() in MESH_SUFFIXES)
+        if not files:
+            raise MeshImportError(f"{path}: folder holds no mesh file ({', '.join(MESH_SUFFIXES)})")
+        return files
+    if not path.exists():
+        raise MeshImportError(f"{path}: no such file or folder")
+    if path.suffix.lower() not in MESH_SUFFIXES:
+        raise MeshImportError(f"{path}: unsupported suffix {path.suffix!r} (use {', '.join(MESH_SUFFIXES)})")
+    return [path]
+
+
+def load_mesh(path: Path, scale: float) -> trimesh.Trimesh:
+    """Loads, validates, repairs and scales one file; the result is watertight, in metres, origin at the centre of
+    its bounding box in x, y and at its bottom in z."""
+    if not np.isfinite(scale) or scale <= 0:
+        raise MeshImportError(f"{path}: scale must be a positive number, got {scale}")
+    try:
+        mesh = trimesh.load(str(path), force="mesh", process=True)
+    except Exception as err:  # trimesh raises many kinds; all mean "unreadable"
+        raise MeshImportError(f"{path}: cannot be read as a mesh ({type(err).__name__}: {err})".splitlines()[0]) from None
+    if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
+        raise MeshImportError(f"{path}: contains no triangles")
+    if not np.all(np.isfinite(mesh.vertices)):
+        raise MeshImportError(f"{path}: vertices are not all finite")
+    mesh.remove_unreferenced_vertices()
+    mesh.update_faces(mesh.nondegenerate_faces())
+    if len(mesh.faces) < 4:
+        raise MeshImportError(f"{path}: degenerate (fewer than 4 non-degenerate triangles)")
+    if not mesh.is_watertight:
+        trimesh.repair.fill_holes(mesh)
+        trimesh.repair.fix_normals(mesh)
+        if not mesh.is_watertight:
+            raise MeshImportError(f"{path}: not watertight and hole filling could not close it")
+    mesh.apply_scale(scale)
+    size = float(np.max(mesh.extents))
+    if not MIN_EXTENT <= size <= MAX_EXTENT:
+        raise MeshImportError(f"{path}: {size:.4g} m across after scale {scale}; expected {MIN_EXTENT}-{MAX_EXTENT} "
+                              "m (pass the --scale that converts its units to metres)")
+    if abs(mesh.volume) < 1e-9 or np.min(mesh.extents) < 1e-4:
+        raise MeshImportError(f"{path}: degenerate (no volume after scaling)")
+    if mesh.volume < 0:
+        mesh.invert()
+    low, high = mesh.bounds
+    mesh.apply_translation([-(low[0] + high[0]) / 2, -(low[1] + high[1]) / 2, -(low[2] + high[2]) / 2])
+    return mesh
+
+
+def convex_parts(mesh: trimesh.Trimesh, path: Path, max_parts: int = 8) -> list[np.ndarray]:
+    """Vertex arrays of convex pieces whose union approximates `mesh`: CoACD if installed, else the hull."""
+    try:
+        import coacd
+    except ImportError:
+        log.warning("%s: coacd is not installed (pip install 'gatac-jax[decomposition]'); using its convex hull, "
+                    "which fills every concavity", path)
+        return [np.asarray(mesh.convex_hull.vertices)]
+    coacd.set_log_level("error")
+    pieces = coacd.run_coacd(coacd.Mesh(mesh.vertices, mesh.faces), threshold=0.05, max_convex_hull=max_parts,
+                             seed=0)
+    return [np.asarray(v) for v, _ in pieces if len(v) >= 4]
+
+
+def _limit_vertices(vertices: np.ndarray) -> np.ndarray:
+    """A hull with at most MAX_HULL_VERTICES vertices: the hull's vertices, thinned by farthest-point sampling."""
+    hull = trimesh.convex.convex_hull(vertices).vertices
+    if len(hull) <= MAX_HULL_VERTICES:
+        return np.asarray(hull)
+    chosen = [int(np.argmax(np.linalg.norm(hull - hull.mean(0), axis=-1)))]
+    dist = np.linalg.norm(hull - hull[chosen[0]], axis=-1)
+    while len(chosen) < MAX_HULL_VERTICES:
+        chosen.append(int(np.argmax(dist)))
+        dist = np.minimum(dist, np.linalg.norm(hull - hull[chosen[-1]], axis=-1))
+    return np.asarray(hull[chosen])
+
+
+def import_object(path: str | Path, scale: float, density: float = DEFAULT_DENSITY,
+                  friction: float = 1.0) -> ObjectSpec:
+    """One mesh file as an object made of convex mesh parts (mass from its volume at `density` kg/m^3)."""
+    path = Path(path)
+    mesh = load_mesh(path, scale)
+    parts = tuple(Part("mesh", vertices=tuple(map(tuple, _limit_vertices(v).astype(float))))
+                  for v in convex_parts(mesh, path))
+    if not parts:
+        raise MeshImportError(f"{path}: convex decomposition returned no usable piece")
+    mass = float(np.clip(mesh.volume * density, 0.01, 2.0))
+    return ObjectSpec(path.stem, parts, mass, friction)
+
+
+def import_objects(path: str | Path, scale: float) -> tuple[ObjectSpec, ...]:
+    """Every mesh file at `path` (file or folder) as an object."""
+    return tuple(import_object(p, scale) for p in mesh_files(path))
