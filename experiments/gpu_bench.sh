@@ -14,7 +14,10 @@ export PYTHONPATH="$PWD/src${PYTHONPATH:+:$PYTHONPATH}"  # no install needed: th
 python3 -c "import jax, mujoco; from mujoco import mjx; print('jax', jax.__version__, jax.devices(), 'mujoco', mujoco.__version__)"
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv
 # Each row compiles anew (~30-60 s on an H100): keep the list short enough for one 10-minute call.
-python3 -m gatac_jax.bench env --batch 4096,16384 --camera none,56x56 --steps 10 --json "$out/bench_env_gpu.json"
-python3 -m gatac_jax.bench env --batch 4096 --camera 112x112 --steps 10 --json "$out/bench_env_gpu_112.json"
 python3 -m gatac_jax.bench update --preset paper --batch 256 --steps 20 --json "$out/bench_update_gpu_paper.json"
 python3 -m gatac_jax.bench update --preset cpu --batch 256 --steps 20 --json "$out/bench_update_gpu_cpu.json"
+python3 -m gatac_jax.bench env --batch 16384 --camera none,56x56 --steps 10 --json "$out/bench_env_gpu_box.json"
+python3 -m gatac_jax.bench env --batch 16384 --camera none,56x56 --steps 10 --objects train \
+  --json "$out/bench_env_gpu_train.json"
+python3 -m gatac_jax.bench env --batch 4096 --camera 112x112 --steps 10 --objects train \
+  --json "$out/bench_env_gpu_train_112.json"

@@ -22,6 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from gatac_jax.jax_setup import enable_compilation_cache
+from gatac_jax.sim.camera import parse_camera
 
 
 def _parse_batches(text: str) -> list[int]:
@@ -37,8 +38,10 @@ def _parse_batches(text: str) -> list[int]:
 def _parse_cameras(text: str) -> list[str]:
     cameras = [c.strip() for c in text.split(",") if c.strip()]
     for c in cameras:
-        if c != "none" and not (len(c.split("x")) == 2 and all(p.isdigit() and int(p) > 0 for p in c.split("x"))):
-            raise argparse.ArgumentTypeError(f"--camera takes none or HxW (e.g. 56x56), got {c!r}")
+        try:
+            parse_camera(c)
+        except ValueError as err:
+            raise argparse.ArgumentTypeError(str(err)) from None
     return cameras
 
 
@@ -51,9 +54,8 @@ def bench_env(batch: int, steps: int, camera_name: str = "none", seed: int = 0, 
     from gatac_jax.env.grasp import AutoReset, GraspEnv
     from gatac_jax.objects import library
     from gatac_jax.sim import objects
-    from gatac_jax.sim.camera import CameraConfig
 
-    cam = None if camera_name == "none" else CameraConfig(*map(int, camera_name.split("x")))
+    cam = parse_camera(camera_name)
     objs = objects.TEST_BOX if objects_name == "box" else library.object_set(objects_name)
     env = AutoReset(GraspEnv(objs, EnvConfig(camera=cam)))
     limits = jnp.array([env.config.max_translation] * 3 + [env.config.max_rotation] * 3)

@@ -24,6 +24,10 @@ class EnvConfig:
     ik_damping: float = 0.05
     ramp_fraction: float = 0.7  # share of an action over which joint targets ramp before holding
     gripper_open: float = 0.04  # m per finger
+    # Closing commands a target 5 mm past closed, so the fingers squeeze with kp * (opening / 2 + 0.005): ~15 N
+    # on a 5 mm rim, ~75 N on a 6.6 cm can. A target of 0 squeezes thin objects with almost nothing (kp * opening
+    # / 2); more than ~70 N lets MJX's contacts give way (the pads slide through the object).
+    gripper_closed: float = -0.005  # m, gripper servo target while grasping (the MJCF ctrlrange allows it)
     # Object placement in the world frame (robot base at x = -0.05).
     object_x: tuple[float, float] = (0.40, 0.45)
     object_y: tuple[float, float] = (-0.125, 0.125)

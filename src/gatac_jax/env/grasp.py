@@ -164,12 +164,16 @@ class GraspEnv:
     def _solve_from_ready(self, pos: jax.Array, rot: jax.Array,
                           iterations: int | None = None) -> tuple[jax.Array, jax.Array, jax.Array]:
         """IK (closed-form DH kinematics) from the ready pose; returns (q (7,), position err m, rotation err rad)."""
-        ready = jnp.asarray(READY_QPOS, jnp.float32)
+        return self.solve_ik_dh(pos, rot, jnp.asarray(READY_QPOS, jnp.float32), iterations)
+
+    def solve_ik_dh(self, pos: jax.Array, rot: jax.Array, q_init: jax.Array,
+                    iterations: int | None = None) -> tuple[jax.Array, jax.Array, jax.Array]:
+        """IK for a world hand pose from joints `q_init` (7,) with the closed-form DH kinematics (cheaper than
+        MJX's); returns (q (7,), position err m, rotation err rad)."""
         kinematics = functools.partial(panda_dh.hand_pose_and_jacobian, base_pos=ROBOT_BASE_POS)
-        return dls_ik(kinematics, pos, rot, ready, jnp.asarray(self.index.arm_lower),
+        return dls_ik(kinematics, pos, rot, q_init, jnp.asarray(self.index.arm_lower),
                       jnp.asarray(self.index.arm_upper), iterations or self.config.reset_ik_iterations,
-                      self.config.ik_damping,
-                      q_rest=ready)
+                      self.config.ik_damping, q_rest=jnp.asarray(READY_QPOS, jnp.float32))
 
     def _sample_arm_configuration(self, key: jax.Array, obj_pos: jax.Array) -> tuple[jax.Array, jax.Array]:
         """Samples `reset_candidates` hand poses around the object and returns the joints of the first reachable.
@@ -208,9 +212,13 @@ class GraspEnv:
         i = self.index.object_qpos
         return data.qpos[i : i + 3], data.qpos[i + 3 : i + 7]
 
-    def step(self, state: State, action: jax.Array) -> State:
+    def step(self, state: State, action: jax.Array, close: jax.Array | bool = False,
+             use_trigger: jax.Array | bool = True) -> State:
         """Advances one 0.15 s action. `action` (6,) = [dx, dy, dz, rx, ry, rz] in the hand frame (m, rad, 'sxyz');
-        it is clipped to the limits, and ignored during the scripted close and lift."""
+        it is clipped to the limits, and ignored during the scripted close and lift.
+
+        `close` (a scripted expert at its grasp) ends the policy phase after this action; `use_trigger` False
+        ignores the point-cloud grasp trigger for this step (an expert decides when to close itself)."""
         cfg, idx = self.config, self.index
         data, info = state.data, state.info
         model = self.model(info["object_id"])
@@ -228,7 +236,7 @@ class GraspEnv:
                                       cfg.ik_damping)
         q_now = data.qpos[jnp.asarray(idx.arm_qpos)]
         q_target = jnp.where(in_close, q_now, q_ik)
-        gripper = jnp.where(in_policy, cfg.gripper_open, 0.0)
+        gripper = jnp.where(in_policy, cfg.gripper_open, cfg.gripper_closed)
         new_data = control.simulate_action(model, data, idx, q_target, gripper, self.n_substeps,
                                            cfg.ramp_fraction)
 
@@ -237,8 +245,8 @@ class GraspEnv:
         step_count = info["step"] + in_policy.astype(jnp.int32)
         key, k_obs = jax.random.split(info["key"])
         obs_info, obs = self._observe(model, new_data, dict(info, step=step_count, key=key), k_obs)
-        trigger = cfg.grasp_trigger & pointcloud.cage_trigger(obs["points"], obs["valid"], cfg.trigger_min_points)
-        policy_over = in_policy & ~fell & ((step_count >= cfg.horizon) | trigger)
+        trigger = cfg.grasp_trigger & use_trigger & pointcloud.cage_trigger(obs["points"], obs["valid"], cfg.trigger_min_points)
+        policy_over = in_policy & ~fell & ((step_count >= cfg.horizon) | trigger | close)
         lift_count = info["lift_count"] + in_lift.astype(jnp.int32)
         lift_done = in_lift & (lift_count >= cfg.lift_steps)
         success = lift_done & (obj_z > info["object_start"][2] + cfg.success_height)
@@ -302,9 +310,13 @@ class AutoReset:
     def reset(self, keys: jax.Array) -> State:
         return self._reset(keys)
 
-    def step(self, state: State, action: jax.Array) -> State:
+    def step(self, state: State, action: jax.Array, close: jax.Array | None = None,
+             use_trigger: jax.Array | None = None) -> State:
+        """Steps the batch (actions (B, 6); optional close, use_trigger (B,) bool as in `GraspEnv.step`)."""
         state = state.replace(done=jnp.zeros_like(state.done))
-        stepped = self._step(state, action)
+        close = jnp.zeros(state.done.shape, bool) if close is None else close
+        use_trigger = jnp.ones(state.done.shape, bool) if use_trigger is None else use_trigger
+        stepped = self._step(state, action, close, use_trigger)
         keys = jax.vmap(jax.random.split)(stepped.info["key"])  # (B, 2, 2)
         carry_key, reset_key = keys[:, 0], keys[:, 1]
 

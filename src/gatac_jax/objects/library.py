@@ -9,16 +9,23 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import io
 import json
+import logging
+import multiprocessing
 import os
 import tempfile
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from gatac_jax.objects import procedural, ycb
-from gatac_jax.objects.mesh_import import import_objects
+from gatac_jax.objects.mesh_import import import_objects, mesh_files
 from gatac_jax.sim.objects import ObjectSpec, Part
+
+log = logging.getLogger(__name__)
 
 CACHE_VERSION = 1
 TRAIN_COUNT = 500
@@ -39,6 +46,13 @@ def spec_from_json(data: dict[str, Any]) -> ObjectSpec:
     return ObjectSpec(data["name"], parts, data["mass"], data["friction"])
 
 
+def _write_atomically(path: Path, data: bytes) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with tempfile.NamedTemporaryFile("wb", dir=path.parent, suffix=".tmp", delete=False) as tmp:
+        tmp.write(data)
+    os.replace(tmp.name, path)
+
+
 def cached(key: str, build: Callable[[], dict[str, Any]]) -> dict[str, Any]:
     """The JSON document cached under `key`, built by `build()` and stored atomically on a miss."""
     path = cache_dir() / f"{key}-v{CACHE_VERSION}.json"
@@ -47,11 +61,23 @@ def cached(key: str, build: Callable[[], dict[str, Any]]) -> dict[str, Any]:
     except (OSError, ValueError):
         pass
     doc = build()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with tempfile.NamedTemporaryFile("w", dir=path.parent, suffix=".tmp", delete=False) as tmp:
-        json.dump(doc, tmp)
-    os.replace(tmp.name, path)
+    _write_atomically(path, json.dumps(doc).encode())
     return doc
+
+
+def cached_arrays(key: str, build: Callable[[], dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
+    """Like `cached`, for a dict of numpy arrays (an .npz file)."""
+    path = cache_dir() / f"{key}-v{CACHE_VERSION}.npz"
+    try:
+        with np.load(path) as f:
+            return dict(f)
+    except (OSError, ValueError, EOFError):
+        pass
+    arrays = build()
+    buf = io.BytesIO()
+    np.savez(buf, **arrays)
+    _write_atomically(path, buf.getvalue())
+    return arrays
 
 
 def object_set(name: str, scale: float | None = None, count: int = TRAIN_COUNT, seed: int = 0
@@ -64,7 +90,9 @@ def object_set(name: str, scale: float | None = None, count: int = TRAIN_COUNT, 
         return ycb.proxies()
     if scale is None:
         raise ValueError(f"objects {name!r}: a mesh path needs an explicit scale to metres (--scale)")
-    return import_objects(name, scale)
+    doc = cached(recipe_key(name, scale, count, seed),
+                 lambda: {"objects": [spec_to_json(o) for o in import_objects(name, scale)]})
+    return tuple(spec_from_json(o) for o in doc["objects"])
 
 
 def recipe_key(name: str, scale: float | None, count: int, seed: int) -> str:
@@ -72,8 +100,70 @@ def recipe_key(name: str, scale: float | None, count: int, seed: int) -> str:
     if name in ("train", "ycb"):
         return f"{name}-n{count}-s{seed}" if name == "train" else "ycb"
     digest = hashlib.sha256(f"{scale}".encode())
-    from gatac_jax.objects.mesh_import import mesh_files
     for f in mesh_files(name):
         digest.update(f.name.encode())
         digest.update(f.read_bytes())
     return f"mesh-{digest.hexdigest()[:16]}"
+
+
+MAX_GRASPS = 64
+
+
+@dataclasses.dataclass(frozen=True)
+class ObjectLibrary:
+    """Objects with their grasp sets: grasp_poses (K, G, 4, 4) hand poses in the object frame, padded with the
+    identity where grasp_valid (K, G) is False."""
+
+    objects: tuple[ObjectSpec, ...]
+    grasp_poses: np.ndarray
+    grasp_valid: np.ndarray
+
+    @property
+    def names(self) -> list[str]:
+        return [o.name for o in self.objects]
+
+
+def _grasps_of(obj: ObjectSpec) -> np.ndarray:
+    from gatac_jax.expert.grasps import sample_grasps  # the expert package builds on this one's objects
+
+    return sample_grasps(obj, max_grasps=MAX_GRASPS).poses
+
+
+def compute_grasps(objects: tuple[ObjectSpec, ...], workers: int | None = None) -> dict[str, np.ndarray]:
+    """Grasp sets of all objects, padded to MAX_GRASPS (in parallel over processes)."""
+    workers = workers or min(len(objects), os.cpu_count() or 1)
+    if workers > 1 and len(objects) > 4:
+        with multiprocessing.get_context("spawn").Pool(workers) as pool:
+            sets = pool.map(_grasps_of, objects, chunksize=max(1, len(objects) // (4 * workers)))
+    else:
+        sets = [_grasps_of(o) for o in objects]
+    poses = np.tile(np.eye(4, dtype=np.float32), (len(objects), MAX_GRASPS, 1, 1))
+    valid = np.zeros((len(objects), MAX_GRASPS), bool)
+    for i, g in enumerate(sets):
+        poses[i, : len(g)] = g
+        valid[i, : len(g)] = True
+    return {"grasp_poses": poses, "grasp_valid": valid}
+
+
+def load(name: str, scale: float | None = None, count: int = TRAIN_COUNT, seed: int = 0) -> ObjectLibrary:
+    """The object set `name` (see `object_set`) with its grasp sets, computed on first use and cached.
+
+    Logs the grasp count of every object; objects without a single grasp are dropped (with a warning), since
+    neither the expert nor the training protocol can use them.
+    """
+    objects = object_set(name, scale, count, seed)
+    key = recipe_key(name, scale, count, seed)
+    arrays = cached_arrays(f"{key}-grasps", lambda: compute_grasps(objects))
+    poses, valid = arrays["grasp_poses"], arrays["grasp_valid"]
+    counts = valid.sum(axis=1)
+    for obj, n in zip(objects, counts):
+        log.info("grasps %-32s %3d", obj.name, n)
+    keep = counts > 0
+    if not keep.all():
+        log.warning("dropping %d objects without grasps: %s", int((~keep).sum()),
+                    ", ".join(o.name for o, k in zip(objects, keep) if not k))
+    if not keep.any():
+        raise ValueError(f"objects {name!r}: no object has a collision-free grasp")
+    log.info("%s: %d objects, %d grasps (min %d, median %d per object)", name, int(keep.sum()),
+             int(counts.sum()), int(counts[keep].min()), int(np.median(counts[keep])))
+    return ObjectLibrary(tuple(o for o, k in zip(objects, keep) if k), poses[keep], valid[keep])

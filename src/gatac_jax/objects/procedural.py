@@ -42,9 +42,9 @@ def box(rng: np.random.Generator) -> tuple[Part, ...]:
 
 
 def can(rng: np.random.Generator) -> tuple[Part, ...]:
-    """A can: capsule body of diameter 4-7.5 cm, at least 1.3 diameters tall, on a foot."""
+    """A can: capsule body of diameter 4-7.5 cm, at least 1.6 diameters tall, on a foot."""
     r = rng.uniform(0.02, MAX_GRASP_WIDTH / 2)
-    height = rng.uniform(2.6 * r, 0.20)
+    height = rng.uniform(3.2 * r, 0.20)  # a cylindrical band of >= 1.2 r between the domes, for the pads
     half = height / 2 - r
     return (Part("capsule", (r, half, 0.0)), _foot(r, -height / 2))
 

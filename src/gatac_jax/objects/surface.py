@@ -54,10 +54,12 @@ def signed_distance(obj: ObjectSpec, points: np.ndarray) -> np.ndarray:
 
 
 def sample_surface(obj: ObjectSpec, count: int, rng: np.random.Generator,
-                   tolerance: float = 1e-4) -> tuple[np.ndarray, np.ndarray]:
+                   tolerance: float = 1e-3) -> tuple[np.ndarray, np.ndarray]:
     """About `count` points on the outer surface of the union, area-uniform, with outward unit normals.
 
-    Points of a part's surface that lie inside another part are dropped, so fewer than `count` may come back.
+    Points of a part's surface that lie more than `tolerance` inside another part are dropped, so fewer than
+    `count` may come back (the tolerance covers the triangulation of round parts, whose chords lie up to 0.3 mm
+    inside the exact surface).
     Returns (points (M, 3) m, normals (M, 3)) in the object frame.
     """
     mesh = object_mesh(obj)

@@ -72,3 +72,13 @@ def capture(model: mjx.Model, data: mjx.Data, index: SceneIndex, config: CameraC
     hit = on_object & (depth >= config.near) & (depth <= config.far)
     points = origin_hand + jnp.where(hit, depth, 0.0)[:, None] * dirs
     return jnp.where(hit[:, None], points, 0.0), hit
+
+
+def parse_camera(text: str) -> CameraConfig | None:
+    """"none" -> None, "HxW" (e.g. "56x56") -> CameraConfig(H, W); anything else raises ValueError."""
+    if text == "none":
+        return None
+    parts = text.split("x")
+    if len(parts) != 2 or not all(p.isdigit() and int(p) > 0 for p in parts):
+        raise ValueError(f"camera must be none or HxW (e.g. 56x56), got {text!r}")
+    return CameraConfig(int(parts[0]), int(parts[1]))

@@ -1,0 +1,95 @@
+"""`python -m gatac_jax.expert`: the expert gate, success of pure expert episodes per object and overall.
+
+Episodes are spread round-robin over the objects (so `--episodes 1000` on the 500 training shapes runs each twice)
+and run in batches of `--num-envs` inside one compiled program.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+import time
+
+from gatac_jax.jax_setup import enable_compilation_cache
+
+
+def parse_args(argv):
+    p = argparse.ArgumentParser(prog="python -m gatac_jax.expert", description=__doc__.splitlines()[0])
+    p.add_argument("--objects", default="train", help="train (procedural), ycb (the 9 proxies) or a mesh file/folder")
+    p.add_argument("--scale", type=float, default=None, help="factor from the mesh units to metres (mesh paths)")
+    p.add_argument("--episodes", type=int, default=None,
+                   help="episodes in all (default: 1000 for train, 30 per object otherwise)")
+    p.add_argument("--num-envs", type=int, default=64, help="envs per batch (default 64)")
+    p.add_argument("--camera", default="112x112", help="wrist camera HxW or none (default 112x112)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--dart", action="store_true", help="add DART perturbations (steps 6-12, p = 0.5)")
+    p.add_argument("--json", metavar="FILE", help="write {objects: {name: {success, episodes}}, overall} to FILE")
+    args = p.parse_args(argv)
+    if args.episodes is not None and args.episodes < 1:
+        p.error("--episodes must be >= 1")
+    if args.num_envs < 1:
+        p.error("--num-envs must be >= 1")
+    return args
+
+
+def main(argv=None) -> int:
+    args = parse_args(sys.argv[1:] if argv is None else argv)
+    logging.basicConfig(level=logging.INFO, format="%(message)s")
+    enable_compilation_cache()
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from gatac_jax.config import EnvConfig
+    from gatac_jax.env.grasp import GraspEnv
+    from gatac_jax.expert.policy import Expert
+    from gatac_jax.expert.rollout import DartConfig, expert_episodes
+    from gatac_jax.objects import library
+    from gatac_jax.objects.mesh_import import MeshImportError
+    from gatac_jax.sim.camera import parse_camera
+
+    try:
+        camera = parse_camera(args.camera)
+        lib = library.load(args.objects, args.scale)
+    except (MeshImportError, ValueError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    episodes = args.episodes or (1000 if args.objects == "train" else 30 * len(lib.objects))
+    env = GraspEnv(lib.objects, EnvConfig(camera=camera))
+    expert = Expert(env, lib.grasp_poses, lib.grasp_valid)
+    run = jax.jit(lambda keys, ids: expert_episodes(env, expert, keys, ids, DartConfig(enabled=args.dart)))
+
+    k = len(lib.objects)
+    successes = np.zeros(k)
+    counts = np.zeros(k, int)
+    t0 = time.perf_counter()
+    for start in range(0, episodes, args.num_envs):
+        ids = np.arange(start, start + args.num_envs) % k
+        n = min(args.num_envs, episodes - start)  # the last batch keeps its shape; extra envs are not counted
+        keys = jax.random.split(jax.random.fold_in(jax.random.PRNGKey(args.seed), start), args.num_envs)
+        out = run(keys, jnp.asarray(ids, jnp.int32))
+        success = np.asarray(out["success"])[:n]
+        np.add.at(successes, ids[:n], success)
+        np.add.at(counts, ids[:n], 1)
+        print(f"{start + n:>6}/{episodes} episodes  success so far {successes.sum() / counts.sum():.3f}  "
+              f"({time.perf_counter() - t0:.0f} s)", flush=True)
+    result = {"objects": {o.name: {"success": float(successes[i] / counts[i]), "episodes": int(counts[i])}
+                          for i, o in enumerate(lib.objects) if counts[i]},
+              "overall": float(successes.sum() / counts.sum())}
+    worst = sorted(result["objects"].items(), key=lambda kv: kv[1]["success"])
+    print(f"\n{'object':<34} {'success':>8} {'episodes':>9}")
+    for name, row in (worst if k <= 20 else worst[:20]):
+        print(f"{name:<34} {row['success']:>8.3f} {row['episodes']:>9d}")
+    if k > 20:
+        print(f"... ({k - 20} more objects; the 20 worst are shown)")
+    print(f"{'overall':<34} {result['overall']:>8.3f} {int(counts.sum()):>9d}")
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(result, f, indent=2)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

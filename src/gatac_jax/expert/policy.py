@@ -1,0 +1,189 @@
+"""The expert policy: choose a grasp from the object's grasp set, go around the object to its standoff, approach.
+
+Batched and jittable, and usable from any state (so it can label states the learner visited: DAgger). Per env:
+
+1. **Choice** (once per episode; `grasp_id` < 0 means "not chosen yet"): among the object's grasps (world pose from
+   the current object pose), those with a reachable grasp and standoff (IK from the ready pose converges) and at
+   most 90 deg of hand rotation away; of these the nearest by GA-DDPG's hand-point distance (mean L1 distance of
+   the 6 gripper control points). The choice is kept, in the object frame, for the rest of the episode.
+2. **Reach**: toward the standoff pose 8 cm behind the grasp along its approach axis, paced to arrive at step
+   `reach_steps`. Positions move along an arc around the object (direction slerped about the object's centre,
+   radius interpolated), so a hand on the far side swings around the object rather than through it; orientation
+   follows the geodesic.
+3. **Approach**: once the hand is on the approach axis behind the grasp, straight in along it in
+   `approach_steps` equal steps; at the grasp, `at_grasp` asks the environment to close.
+
+Outputs per step: the expert action a* (6-D hand-frame delta to the next waypoint, within the action limits) and
+the goal g = the grasp in the current hand frame, 7-D [qw, qx, qy, qz, tx, ty, tz].
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from gatac_jax.env.grasp import GraspEnv
+from gatac_jax.learn.losses import CONTROL_POINTS_ROTZ
+from gatac_jax.sim import control, geometry
+
+TCP_OFFSET = 0.1034
+
+
+@dataclasses.dataclass(frozen=True)
+class ExpertConfig:
+    standoff: float = 0.08  # m behind the grasp along its approach axis
+    approach_steps: int = 5  # straight steps from the standoff to the grasp
+    reach_steps: int = 14  # the standoff is reached at this step (or later, if the action limits bind)
+    max_rotation: float = math.pi / 2  # rad: grasps further from the current hand rotation are not chosen
+    line_tolerance: float = 0.02  # m off the approach axis that still counts as lined up
+    angle_tolerance: float = 0.25  # rad (the approach keeps correcting the rest)
+    grasp_tolerance: float = 0.004  # m short of the grasp that counts as arrived
+
+
+def pose_matrix(rot: jax.Array, pos: jax.Array) -> jax.Array:
+    return jnp.eye(4).at[:3, :3].set(rot).at[:3, 3].set(pos)
+
+
+def hand_point_distance(rot_a, pos_a, rot_b, pos_b) -> jax.Array:
+    """GA-DDPG's distance between hand poses: mean over the 6 control points of the L1 distance (m)."""
+    pa = pos_a + CONTROL_POINTS_ROTZ @ rot_a.T
+    pb = pos_b + CONTROL_POINTS_ROTZ @ rot_b.T
+    return jnp.mean(jnp.sum(jnp.abs(pa - pb), axis=-1))
+
+
+def _slerp_direction(u: jax.Array, v: jax.Array, t: jax.Array) -> jax.Array:
+    """Unit vector a fraction t along the great circle from unit u to unit v (straight when nearly antipodal)."""
+    cos = jnp.clip(u @ v, -1.0, 1.0)
+    angle = jnp.arccos(cos)
+    sin = jnp.sin(angle)
+    safe = sin > 1e-3
+    w_u = jnp.where(safe, jnp.sin((1 - t) * angle) / jnp.where(safe, sin, 1.0), 1 - t)
+    w_v = jnp.where(safe, jnp.sin(t * angle) / jnp.where(safe, sin, 1.0), t)
+    out = w_u * u + w_v * v
+    return out / jnp.maximum(jnp.linalg.norm(out), 1e-9)
+
+
+def limit_action(delta: jax.Array, max_translation: float, max_rotation: float) -> jax.Array:
+    """Scales a 6-D delta [t, euler] so it fits the per-step limits: translation per axis, rotation along its
+    geodesic until no Euler angle exceeds the limit (direction kept)."""
+    t = delta[:3] * jnp.minimum(1.0, max_translation / (jnp.max(jnp.abs(delta[:3])) + 1e-9))
+    rotvec = geometry.rotation_error(geometry.euler_sxyz_to_matrix(delta[3:]), jnp.eye(3))
+    angle = jnp.linalg.norm(rotvec)
+    rotvec = rotvec * jnp.minimum(1.0, max_rotation / (angle + 1e-9))
+    euler = geometry.matrix_to_euler_sxyz(geometry.rotation_from_vector(rotvec))
+    # Euler angles of a geodesic step can exceed its angle slightly; the env clips them anyway, but stay exact.
+    euler = euler * jnp.minimum(1.0, max_rotation / (jnp.max(jnp.abs(euler)) + 1e-9))
+    return jnp.concatenate([t, euler])
+
+
+class Expert:
+    """Grasp sets of an env's objects plus the policy above; methods act on one env (vmap over a batch)."""
+
+    def __init__(self, env: GraspEnv, grasp_poses: np.ndarray, grasp_valid: np.ndarray,
+                 config: ExpertConfig = ExpertConfig()):
+        """grasp_poses (K, G, 4, 4): hand poses in the object frame per object, padded; grasp_valid (K, G)."""
+        if grasp_poses.shape[0] != env.num_objects:
+            raise ValueError(f"grasp sets for {grasp_poses.shape[0]} objects, env has {env.num_objects}")
+        empty = ~grasp_valid.any(axis=1)
+        if empty.any():
+            names = [env.objects[i].name for i in np.flatnonzero(empty)]
+            raise ValueError(f"objects without grasps cannot be used with the expert: {names[:5]}")
+        self.env = env
+        self.config = config
+        self.grasp_poses = jnp.asarray(grasp_poses, jnp.float32)
+        self.grasp_valid = jnp.asarray(grasp_valid)
+
+    # ------------------------------------------------------------------ poses
+    def _world_grasps(self, state) -> tuple[jax.Array, jax.Array]:
+        """All grasps of the env's object in the world: rotations (G, 3, 3), hand positions (G, 3)."""
+        obj_pos, obj_quat = self.env.object_pose(state.data)
+        obj_rot = geometry.quat_wxyz_to_matrix(obj_quat)
+        local = self.grasp_poses[state.info["object_id"]]
+        return obj_rot @ local[:, :3, :3], obj_pos + local[:, :3, 3] @ obj_rot.T
+
+    def choose(self, state) -> jax.Array:
+        """Index of the grasp to pursue from `state` (see the module docstring)."""
+        cfg, env = self.config, self.env
+        rots, poss = self._world_grasps(state)
+        hand_pos, hand_rot = control.hand_pose(state.data, env.index)
+        valid = self.grasp_valid[state.info["object_id"]]
+        turn = jax.vmap(lambda r: geometry.rotation_angle(hand_rot, r))(rots)
+        cost = jax.vmap(lambda r, p: hand_point_distance(hand_rot, hand_pos, r, p))(rots, poss)
+
+        q_now = state.data.qpos[jnp.asarray(env.index.arm_qpos)]
+
+        def reachable(rot, pos):
+            # Seeded at the current joints: the per-step IK walks from there, so a pose it cannot reach from
+            # here (a wrist joint at its limit) is unreachable for this episode even if another branch exists.
+            _, e_pos, e_rot = env.solve_ik_dh(pos, rot, q_now)
+            return (e_pos < 0.01) & (e_rot < math.radians(5.0))
+
+        standoff = poss - cfg.standoff * rots[:, :, 2]
+        reach = jax.vmap(reachable)(rots, poss) & jax.vmap(reachable)(rots, standoff)
+        big = 1e3
+        best = cost + big * ~(valid & reach & (turn <= cfg.max_rotation))  # preferred: all three hold
+        best = jnp.minimum(best, cost + 2 * big * ~(valid & reach))  # else any reachable one
+        best = jnp.minimum(best, cost + 4 * big * ~valid)  # else the nearest at all
+        return jnp.argmin(best).astype(jnp.int32)
+
+    # ----------------------------------------------------------------- action
+    def ensure_grasps(self, states, grasp_ids: jax.Array) -> jax.Array:
+        """Batch-level: chooses a grasp for the envs whose `grasp_ids` (B,) are < 0, keeps the others.
+
+        The choice (2 G inverse-kinematics solves per env) runs under a batch-level `lax.cond`, so steps where no
+        env starts an episode do not pay for it (inside `vmap` it would run every step)."""
+        need = grasp_ids < 0
+        return jax.lax.cond(jnp.any(need), lambda: jnp.where(need, jax.vmap(self.choose)(states), grasp_ids),
+                            lambda: grasp_ids)
+
+    def act(self, state, grasp_id: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
+        """One expert step from `state` toward grasp `grasp_id` (>= 0, from `choose` / `ensure_grasps`).
+
+        Returns (action (6,), goal (7,), at_grasp () bool).
+        """
+        cfg, ecfg = self.config, self.env.config
+        rots, poss = self._world_grasps(state)
+        g_rot, g_pos = rots[grasp_id], poss[grasp_id]
+        hand_pos, hand_rot = control.hand_pose(state.data, self.env.index)
+        approach = g_rot[:, 2]
+
+        offset = hand_pos - g_pos
+        along = offset @ approach  # < 0: behind the grasp
+        lateral = jnp.linalg.norm(offset - along * approach)
+        turn = geometry.rotation_angle(hand_rot, g_rot)
+        lined_up = ((lateral < cfg.line_tolerance) & (turn < cfg.angle_tolerance)
+                    & (along > -cfg.standoff - cfg.line_tolerance) & (along < cfg.line_tolerance))
+        at_grasp = lined_up & (along > -cfg.grasp_tolerance)
+
+        # Approach: the next point on the axis, standoff / approach_steps further in.
+        step_len = cfg.standoff / cfg.approach_steps
+        approach_pos = g_pos - jnp.maximum(0.0, -along - step_len) * approach
+        # Reach: a fraction 1 / (steps left) of the way to the standoff along the arc around the object.
+        standoff_pos = g_pos - cfg.standoff * approach
+        centre = self.env.object_pose(state.data)[0]
+        steps_left = jnp.maximum(cfg.reach_steps - state.info["step"], 1).astype(jnp.float32)
+        frac = 1.0 / steps_left
+        r_hand, r_goal = jnp.linalg.norm(hand_pos - centre), jnp.linalg.norm(standoff_pos - centre)
+        direction = _slerp_direction((hand_pos - centre) / jnp.maximum(r_hand, 1e-6),
+                                     (standoff_pos - centre) / jnp.maximum(r_goal, 1e-6), frac)
+        reach_pos = centre + (r_hand + frac * (r_goal - r_hand)) * direction
+        rotvec = geometry.rotation_error(g_rot, hand_rot)
+        reach_rot = geometry.rotation_from_vector(frac * rotvec) @ hand_rot
+
+        target_pos = jnp.where(lined_up, approach_pos, reach_pos)
+        target_rot = jnp.where(lined_up, g_rot, reach_rot)
+        delta = geometry.relative_delta_pose(hand_pos, hand_rot, target_pos, target_rot)
+        action = limit_action(delta, ecfg.max_translation, ecfg.max_rotation)
+        action = jnp.where(at_grasp, jnp.zeros(6), action)
+        return action, self.goal(hand_pos, hand_rot, g_pos, g_rot), at_grasp
+
+    @staticmethod
+    def goal(hand_pos, hand_rot, grasp_pos, grasp_rot) -> jax.Array:
+        """The grasp in the hand frame as 7-D [qw, qx, qy, qz, tx, ty, tz]."""
+        rel_rot = hand_rot.T @ grasp_rot
+        return jnp.concatenate([geometry.matrix_to_quat_wxyz(rel_rot), hand_rot.T @ (grasp_pos - hand_pos)])
+

@@ -1,0 +1,64 @@
+"""Whole expert episodes in the batched environment (one compiled program), with optional DART noise.
+
+DART (GA-DDPG's expert iterations): at policy steps `dart_steps`, with probability `dart_prob` per step, a random
+action (uniform within +-`dart_translation` m and +-`dart_rotation` rad) is executed instead of the expert's;
+the expert replans from wherever that leaves the hand. Those steps are flagged in the trajectory.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+
+from gatac_jax.env.grasp import GraspEnv
+from gatac_jax.expert.policy import Expert
+
+
+@dataclasses.dataclass(frozen=True)
+class DartConfig:
+    enabled: bool = False
+    steps: tuple[int, int] = (6, 12)  # inclusive range of policy steps that may be perturbed
+    prob: float = 0.5
+    translation: float = 0.04  # m
+    rotation: float = 0.2  # rad
+
+
+def dart_action(key: jax.Array, step: jax.Array, expert_action: jax.Array, cfg: DartConfig
+                ) -> tuple[jax.Array, jax.Array]:
+    """(action (6,), perturbed ()): the executed action of one env at policy step `step`."""
+    k_coin, k_noise = jax.random.split(key)
+    window = (step >= cfg.steps[0]) & (step <= cfg.steps[1])
+    perturbed = cfg.enabled & window & (jax.random.uniform(k_coin) < cfg.prob)
+    limits = jnp.array([cfg.translation] * 3 + [cfg.rotation] * 3)
+    noise = jax.random.uniform(k_noise, (6,), minval=-1.0, maxval=1.0) * limits
+    return jnp.where(perturbed, noise, expert_action), perturbed
+
+
+def expert_episodes(env: GraspEnv, expert: Expert, keys: jax.Array, object_ids: jax.Array,
+                    dart: DartConfig = DartConfig()) -> dict[str, jax.Array]:
+    """Runs one full expert episode in each of B envs (traceable; jit it). keys (B, 2), object_ids (B,).
+
+    Returns per env: success (B,) bool, fell (B,), steps (B,) policy steps taken, perturbed (B, T) DART flags,
+    policy_step (B, T), goals (B, T, 7), actions (B, T, 6) executed, expert_actions (B, T, 6).
+    """
+    batch = keys.shape[0]
+    state = jax.vmap(env.reset)(keys, object_ids)
+    grasp_ids = expert.ensure_grasps(state, jnp.full((batch,), -1, jnp.int32))
+    noise_keys = jax.random.split(jax.random.fold_in(keys[0], 7), env.config.steps_per_episode)
+
+    def body(carry, key):
+        state = carry
+        expert_action, goal, at_grasp = jax.vmap(expert.act)(state, grasp_ids)
+        action, perturbed = jax.vmap(lambda k, s, a: dart_action(k, s, a, dart))(
+            jax.random.split(key, batch), state.info["step"], expert_action)
+        next_state = jax.vmap(env.step)(state, action, at_grasp & ~perturbed, jnp.zeros(batch, bool))
+        out = {"perturbed": perturbed & next_state.info["policy_step"], "policy_step": next_state.info["policy_step"],
+               "goals": goal, "actions": action, "expert_actions": expert_action}
+        return next_state, out
+
+    state, traj = jax.lax.scan(body, state, noise_keys)
+    traj = jax.tree.map(lambda x: jnp.swapaxes(x, 0, 1), traj)
+    return dict(traj, success=state.info["success"], fell=state.info["fell"], steps=state.info["step"],
+                reset_ok=state.info["reset_ok"])
