@@ -84,20 +84,16 @@
                         <joint name="finger_joint1" class="panda_finger"/>
                         <geom name="left_finger_body" class="panda_hand_collision" type="box"
                               pos="0 0.0145 0.018" size="0.0105 0.007 0.018"/>
-                        <!-- The pad is a capsule along the approach (a line contact, 12 mm long): MJX's box-box
-                             collider let box pads slide through box-shaped objects under the grasp force. -->
-                        <!-- condim 4 adds torsional friction about the contact normal (the finger axis), which
-                             keeps a heavy object grasped off its centre of mass from pivoting out of the grip. -->
-                        <geom name="left_finger_pad" class="panda_hand_collision" type="capsule"
-                              fromto="0 0.0076 0.039 0 0.0076 0.051" size="0.0076" condim="4" friction="1 0.02 0.0001"/>
+                        <geom name="left_finger_pad" class="panda_hand_collision" type="box"
+                              pos="0 0.0076 0.045" size="0.00875 0.0076 0.0095"/>
                       </body>
                       <body name="right_finger" pos="0 0 0.0584" quat="0 0 0 1" gravcomp="1">
                         <inertial mass="0.015" pos="0 0 0" diaginertia="2.375e-6 2.375e-6 7.5e-7"/>
                         <joint name="finger_joint2" class="panda_finger"/>
                         <geom name="right_finger_body" class="panda_hand_collision" type="box"
                               pos="0 0.0145 0.018" size="0.0105 0.007 0.018"/>
-                        <geom name="right_finger_pad" class="panda_hand_collision" type="capsule"
-                              fromto="0 0.0076 0.039 0 0.0076 0.051" size="0.0076" condim="4" friction="1 0.02 0.0001"/>
+                        <geom name="right_finger_pad" class="panda_hand_collision" type="box"
+                              pos="0 0.0076 0.045" size="0.00875 0.0076 0.0095"/>
                       </body>
                     </body>
                   </body>
@@ -130,6 +126,6 @@
     <position name="actuator5" class="panda_distal" joint="joint5" ctrlrange="-2.8973 2.8973"/>
     <position name="actuator6" class="panda_distal" joint="joint6" ctrlrange="-0.0175 3.7525"/>
     <position name="actuator7" class="panda_distal" joint="joint7" ctrlrange="-2.8973 2.8973"/>
-    <position name="gripper" class="panda" tendon="gripper" ctrlrange="-0.015 0.04" kp="2000" kv="40" forcerange="-140 140"/>
+    <position name="gripper" class="panda" tendon="gripper" ctrlrange="0 0.04" kp="2000" kv="40" forcerange="-140 140"/>
   </actuator>
 </mujoco>

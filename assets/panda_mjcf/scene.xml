@@ -11,7 +11,7 @@
   </option>
 
   <custom>
-    <numeric data="24" name="max_contact_points"/>
+    <numeric data="12" name="max_contact_points"/>
   </custom>
 
   <visual>

@@ -24,10 +24,9 @@ class EnvConfig:
     ik_damping: float = 0.05
     ramp_fraction: float = 0.7  # share of an action over which joint targets ramp before holding
     gripper_open: float = 0.04  # m per finger
-    # Closing commands a target 5 mm past closed, so the fingers squeeze with kp * (opening / 2 + 0.005): ~15 N
-    # on a 5 mm rim, ~75 N on a 6.6 cm can. A target of 0 squeezes thin objects with almost nothing (kp * opening
-    # / 2); more than ~70 N lets MJX's contacts give way (the pads slide through the object).
-    gripper_closed: float = -0.005  # m, gripper servo target while grasping (the MJCF ctrlrange allows it)
+    # The gripper servo's target while grasping (m per finger; kp 2000 N/m): 0 squeezes with kp * opening / 2,
+    # e.g. 50 N on a 5 cm box. Stronger squeezes (targets past closed) made MJX's box-box contacts give way.
+    gripper_closed: float = 0.0
     # Object placement in the world frame (robot base at x = -0.05).
     object_x: tuple[float, float] = (0.40, 0.45)
     object_y: tuple[float, float] = (-0.125, 0.125)
@@ -43,6 +42,7 @@ class EnvConfig:
     reset_tolerance_m: float = 0.005  # an IK solution further than this from its sample is unreachable
     reset_tolerance_rad: float = math.radians(3.0)
     # Scripted grasp after the policy phase.
+    close_steps: int = 2  # 0.15 s each: one is too short for the fingers to settle before the lift pulls
     lift_steps: int = 10
     lift_increment: float = 0.03  # m of world z per lift step
     success_height: float = 0.08  # m above the object's reset height after the lift
@@ -66,5 +66,5 @@ class EnvConfig:
 
     @property
     def steps_per_episode(self) -> int:
-        """Env steps of the longest episode: the policy horizon, then close, then the lift."""
-        return self.horizon + 1 + self.lift_steps
+        """Env steps of the longest episode: the policy horizon, then the close, then the lift."""
+        return self.horizon + self.close_steps + self.lift_steps

@@ -1,7 +1,7 @@
 """Tabletop 6-DoF grasping environment: pure `reset(key)` / `step(state, action)` on a batched MJX scene.
 
 Episode (GA-DDPG, `ga_ddpg.md` §2): up to `horizon` policy actions (6-D hand-frame delta poses, 0.15 s each), then
-a scripted grasp: one 0.15 s close of the fingers and `lift_steps` lifts of 3 cm. Success: after the lift the
+a scripted grasp: `close_steps` 0.15 s steps closing the fingers and `lift_steps` lifts of 3 cm. Success: after the lift the
 object is more than 8 cm above its reset height; reward 1 on the final step of a successful episode, else 0.
 
 The policy phase also ends early when the wrist camera's accumulated point cloud passes Handover-Sim's cage test
@@ -43,7 +43,8 @@ class State:
 
     data: MJX physics state. obs: observation dict. reward: () float32. done: () bool.
     metrics: dict of () float32 for logging. info: dict with
-      object_id (index into the env's objects), step (policy actions taken), phase (POLICY / CLOSE / LIFT), lift_count, policy_step (bool: this step
+      object_id (index into the env's objects), step (policy actions taken), phase (POLICY / CLOSE / LIFT),
+      scripted_count (close and lift steps taken), policy_step (bool: this step
       executed the action), success (bool, set at the end of the lift), fell (bool), object_start (3,) m,
       reset_ok (bool: the initial hand pose passed the reachability check), key (PRNG key), cloud (the
       world-frame accumulation buffer: points (C, 3), valid (C,)).
@@ -141,7 +142,7 @@ class GraspEnv:
             "object_id": object_id,
             "step": jnp.zeros((), jnp.int32),
             "phase": jnp.full((), POLICY, jnp.int32),
-            "lift_count": jnp.zeros((), jnp.int32),
+            "scripted_count": jnp.zeros((), jnp.int32),
             "policy_step": jnp.zeros((), bool),
             "success": jnp.zeros((), bool),
             "fell": jnp.zeros((), bool),
@@ -247,13 +248,14 @@ class GraspEnv:
         obs_info, obs = self._observe(model, new_data, dict(info, step=step_count, key=key), k_obs)
         trigger = cfg.grasp_trigger & use_trigger & pointcloud.cage_trigger(obs["points"], obs["valid"], cfg.trigger_min_points)
         policy_over = in_policy & ~fell & ((step_count >= cfg.horizon) | trigger | close)
-        lift_count = info["lift_count"] + in_lift.astype(jnp.int32)
-        lift_done = in_lift & (lift_count >= cfg.lift_steps)
+        scripted_count = info["scripted_count"] + (in_close | in_lift).astype(jnp.int32)
+        lift_done = in_lift & (scripted_count >= cfg.close_steps + cfg.lift_steps)
         success = lift_done & (obj_z > info["object_start"][2] + cfg.success_height)
         done = fell | lift_done
-        next_phase = jnp.where(policy_over, CLOSE, jnp.where(in_close, LIFT, phase))
+        closed = in_close & (scripted_count >= cfg.close_steps)
+        next_phase = jnp.where(policy_over, CLOSE, jnp.where(closed, LIFT, phase))
 
-        new_info = dict(obs_info, phase=next_phase, lift_count=lift_count, policy_step=in_policy, success=success,
+        new_info = dict(obs_info, phase=next_phase, scripted_count=scripted_count, policy_step=in_policy, success=success,
                         fell=fell)
         new_state = State(
             data=new_data,

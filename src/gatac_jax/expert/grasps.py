@@ -27,19 +27,19 @@ APPROACH_STANDOFF = 0.08  # m: the expert's standoff, swept for collisions
 COLLISION_MARGIN = 0.003  # m
 TABLE_MARGIN = 0.008  # m between the lowest hand point and the table top
 DEPTHS = (0.0, 0.01, 0.02)  # m: the TCP at the contact midpoint or this much deeper along the approach
-PAD_REACH = 0.007  # m either side of the TCP along the approach that must hold material (pads are +-9.5 mm)
-PAD_HALF_WIDTH = 0.006  # m either side of the TCP along hand x that must hold material (pads are +-8.75 mm)
+PAD_REACH = 0.010  # m either side of the TCP along the approach that must hold material (pads: +-9.5 mm)
+PAD_HALF_WIDTH = 0.012  # m either side of the TCP along hand x that must hold material (pads: +-8.75 mm,
+# plus 3 mm for where the hand really stops: a pad over an edge spins the object out of the grip)
 MAX_TAPER = 0.1  # |contact normal . approach| allowed (about 6 deg off parallel)
 
 
 def _hand_boxes(opening: float = 0.04) -> tuple[np.ndarray, np.ndarray]:
     """Centres (4, 3) and half extents (4, 3) in the hand frame of the finger bodies and pads, fingers `opening` m
-    each from the centre (MJCF finger bodies at z 0.0584, sliding along +-y). A pad (an MJCF capsule of radius
-    7.6 mm along z, segment +-6 mm) is bounded by its box."""
+    each from the centre (MJCF finger bodies at z 0.0584, sliding along +-y)."""
     centres, halves = [], []
     for side in (1.0, -1.0):
         centres += [(0.0, side * (opening + 0.0145), 0.0584 + 0.018), (0.0, side * (opening + 0.0076), 0.0584 + 0.045)]
-        halves += [(0.0105, 0.007, 0.018), (0.0076, 0.0076, 0.0136)]
+        halves += [(0.0105, 0.007, 0.018), (0.00875, 0.0076, 0.0095)]
     return np.asarray(centres), np.asarray(halves)
 
 

@@ -12,7 +12,7 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 
-from gatac_jax.env.grasp import GraspEnv
+from gatac_jax.env.grasp import POLICY, GraspEnv
 from gatac_jax.expert.policy import Expert
 
 
@@ -25,23 +25,28 @@ class DartConfig:
     rotation: float = 0.2  # rad
 
 
-def dart_action(key: jax.Array, step: jax.Array, expert_action: jax.Array, cfg: DartConfig
-                ) -> tuple[jax.Array, jax.Array]:
-    """(action (6,), perturbed ()): the executed action of one env at policy step `step`."""
+def dart_action(key: jax.Array, step: jax.Array, expert_action: jax.Array, cfg: DartConfig,
+                prob: jax.Array | float | None = None) -> tuple[jax.Array, jax.Array]:
+    """(action (6,), perturbed ()): the executed action of one env at policy step `step`. `prob` (traced, may
+    vary without recompiling) overrides `cfg.prob`."""
     k_coin, k_noise = jax.random.split(key)
     window = (step >= cfg.steps[0]) & (step <= cfg.steps[1])
-    perturbed = cfg.enabled & window & (jax.random.uniform(k_coin) < cfg.prob)
+    prob = cfg.prob if prob is None else prob
+    perturbed = cfg.enabled & window & (jax.random.uniform(k_coin) < prob)
     limits = jnp.array([cfg.translation] * 3 + [cfg.rotation] * 3)
     noise = jax.random.uniform(k_noise, (6,), minval=-1.0, maxval=1.0) * limits
     return jnp.where(perturbed, noise, expert_action), perturbed
 
 
 def expert_episodes(env: GraspEnv, expert: Expert, keys: jax.Array, object_ids: jax.Array,
-                    dart: DartConfig = DartConfig()) -> dict[str, jax.Array]:
-    """Runs one full expert episode in each of B envs (traceable; jit it). keys (B, 2), object_ids (B,).
+                    dart: DartConfig = DartConfig(), dart_prob: jax.Array | None = None) -> dict[str, jax.Array]:
+    """Runs one full expert episode in each of B envs (traceable; jit it). keys (B, 2), object_ids (B,);
+    `dart_prob` optionally overrides `dart.prob` as a traced value.
 
     Returns per env: success (B,) bool, fell (B,), steps (B,) policy steps taken, perturbed (B, T) DART flags,
-    policy_step (B, T), goals (B, T, 7), actions (B, T, 6) executed, expert_actions (B, T, 6).
+    policy_step (B, T), at_grasp (B, T), goals (B, T, 7), actions (B, T, 6) executed, expert_actions (B, T, 6),
+    where T = env.config.steps_per_episode and step t's goal and expert action are computed from the state
+    before it.
     """
     batch = keys.shape[0]
     state = jax.vmap(env.reset)(keys, object_ids)
@@ -51,10 +56,11 @@ def expert_episodes(env: GraspEnv, expert: Expert, keys: jax.Array, object_ids: 
     def body(carry, key):
         state = carry
         expert_action, goal, at_grasp = jax.vmap(expert.act)(state, grasp_ids)
-        action, perturbed = jax.vmap(lambda k, s, a: dart_action(k, s, a, dart))(
+        action, perturbed = jax.vmap(lambda k, s, a: dart_action(k, s, a, dart, dart_prob))(
             jax.random.split(key, batch), state.info["step"], expert_action)
         next_state = jax.vmap(env.step)(state, action, at_grasp & ~perturbed, jnp.zeros(batch, bool))
         out = {"perturbed": perturbed & next_state.info["policy_step"], "policy_step": next_state.info["policy_step"],
+               "at_grasp": at_grasp & (state.info["phase"] == POLICY) & ~state.done,
                "goals": goal, "actions": action, "expert_actions": expert_action}
         return next_state, out
 

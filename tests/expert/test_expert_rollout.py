@@ -1,0 +1,88 @@
+"""The expert inside the compiled batched env: limits, goals, DART flags, DAgger labels, and a box lifted."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from gatac_jax.config import EnvConfig
+from gatac_jax.env.grasp import GraspEnv
+from gatac_jax.expert import grasps
+from gatac_jax.expert.policy import Expert, ExpertConfig
+from gatac_jax.expert.rollout import DartConfig, expert_episodes
+from gatac_jax.sim import control, objects
+from gatac_jax.sim.camera import CameraConfig
+
+BATCH = 6
+# A short episode: the standoff by step 8, 5 approach steps, close, 10 lifts. No camera trigger: the expert closes.
+CONFIG = EnvConfig(horizon=16, camera=CameraConfig(16, 16), grasp_trigger=False)
+EXPERT = ExpertConfig(reach_steps=8)
+
+
+@pytest.fixture(scope="module")
+def setup():
+    env = GraspEnv(objects.TEST_BOX, CONFIG)
+    gs = grasps.sample_grasps(objects.TEST_BOX)
+    expert = Expert(env, gs.poses[None], np.ones((1, len(gs)), bool), EXPERT)
+    run = jax.jit(lambda keys, p: expert_episodes(env, expert, keys, jnp.zeros(BATCH, jnp.int32),
+                                                  DartConfig(enabled=True), p))
+    keys = jax.random.split(jax.random.PRNGKey(3), BATCH)
+    return env, expert, run(keys, 0.0), run(keys, 1.0)
+
+
+def test_expert_lifts_the_box(setup):
+    _, _, clean, _ = setup
+    # The expert lifts this box in about half of the episodes (docs/results.md analyses the failures); the test
+    # checks that the whole pipeline (grasp choice, path, close, lift) works, not the rate.
+    assert np.asarray(clean["success"]).sum() >= 2, np.asarray(clean["success"])
+    assert not np.asarray(clean["perturbed"]).any()
+
+
+def test_every_expert_action_is_within_the_limits(setup):
+    env, _, clean, _ = setup
+    limits = np.array([CONFIG.max_translation] * 3 + [CONFIG.max_rotation] * 3)
+    for out in setup[2:]:
+        assert np.all(np.abs(np.asarray(out["expert_actions"])) <= limits + 1e-5)
+        assert np.all(np.isfinite(np.asarray(out["goals"])))
+
+
+def test_goal_is_the_identity_at_the_grasp(setup):
+    """g = the grasp in the hand frame: where the expert says it is at the grasp, g is (1, 0, 0, 0, ~0, ~0, ~0)."""
+    _, _, clean, _ = setup
+    at = np.asarray(clean["at_grasp"])
+    goals = np.asarray(clean["goals"])[at]
+    assert len(goals) >= BATCH // 2
+    np.testing.assert_allclose(np.abs(goals[:, 0]), 1.0, atol=0.01)  # quaternion w (sign is arbitrary)
+    assert np.linalg.norm(goals[:, 4:], axis=-1).max() < 0.01
+
+
+def test_dart_flags_perturbed_steps_only_in_its_window(setup):
+    _, _, _, noisy = setup
+    flags = np.asarray(noisy["perturbed"])
+    assert flags.any()
+    steps = np.cumsum(np.asarray(noisy["policy_step"]), axis=1) - 1  # policy step index of each env step
+    assert np.all((steps[flags] >= 6) & (steps[flags] <= 12))
+    executed = np.asarray(noisy["actions"])[flags]
+    assert np.all(np.abs(executed[:, :3]) <= 0.04 + 1e-6) and np.all(np.abs(executed[:, 3:]) <= 0.2 + 1e-6)
+    # With probability 1 every window step of an unfinished episode is perturbed, and the label differs.
+    assert np.any(np.abs(np.asarray(noisy["expert_actions"])[flags] - executed) > 1e-3)
+
+
+def test_expert_labels_states_it_did_not_visit(setup):
+    """DAgger: from states reached by random actions, the expert still gives bounded actions and consistent goals."""
+    env, expert, _, _ = setup
+    keys = jax.random.split(jax.random.PRNGKey(11), BATCH)
+    state = jax.vmap(env.reset)(keys, jnp.zeros(BATCH, jnp.int32))
+    step = jax.jit(jax.vmap(env.step))
+    for i in range(3):
+        state = step(state, jax.random.uniform(jax.random.PRNGKey(i), (BATCH, 6), minval=-0.05, maxval=0.05))
+    grasp_ids = expert.ensure_grasps(state, jnp.full(BATCH, -1, jnp.int32))
+    action, goal, _ = jax.vmap(expert.act)(state, grasp_ids)
+    assert np.all(np.asarray(grasp_ids) >= 0)
+    assert np.all(np.abs(np.asarray(action)[:, :3]) <= CONFIG.max_translation + 1e-6)
+    hand_pos, hand_rot = jax.vmap(lambda d: control.hand_pose(d, env.index))(state.data)
+    rots, poss = jax.vmap(expert._world_grasps)(state)
+    g_pos = np.asarray(poss)[np.arange(BATCH), np.asarray(grasp_ids)]
+    # The goal translation, mapped back to the world, is the chosen grasp's position.
+    world = np.asarray(hand_pos) + np.einsum("bij,bj->bi", np.asarray(hand_rot), np.asarray(goal)[:, 4:])
+    np.testing.assert_allclose(world, g_pos, atol=1e-4)
