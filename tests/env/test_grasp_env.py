@@ -130,7 +130,7 @@ def test_episode_phases_and_no_success_without_a_grasp(box):
     for _ in range(CONFIG.steps_per_episode):
         phases.append(np.asarray(state.info["phase"][0]))
         state = box.step(state, jnp.zeros((BATCH, 6)))
-    assert phases == [POLICY] * 4 + [CLOSE] + [LIFT] * 10
+    assert phases == [POLICY] * 4 + [CLOSE] * CONFIG.close_steps + [LIFT] * CONFIG.lift_steps
     assert bool(state.done.all()) and not bool(state.info["success"].any())
     assert float(state.reward.max()) == 0.0
     frozen = box.step(state, jnp.ones((BATCH, 6)))  # a finished episode stays as it ended

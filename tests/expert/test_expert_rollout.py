@@ -10,7 +10,7 @@ from gatac_jax.env.grasp import GraspEnv
 from gatac_jax.expert import grasps
 from gatac_jax.expert.policy import Expert, ExpertConfig
 from gatac_jax.expert.rollout import DartConfig, expert_episodes
-from gatac_jax.sim import control, objects
+from gatac_jax.sim import objects
 from gatac_jax.sim.camera import CameraConfig
 
 BATCH = 6
@@ -69,20 +69,21 @@ def test_dart_flags_perturbed_steps_only_in_its_window(setup):
 
 
 def test_expert_labels_states_it_did_not_visit(setup):
-    """DAgger: from states reached by random actions, the expert still gives bounded actions and consistent goals."""
-    env, expert, _, _ = setup
-    keys = jax.random.split(jax.random.PRNGKey(11), BATCH)
-    state = jax.vmap(env.reset)(keys, jnp.zeros(BATCH, jnp.int32))
-    step = jax.jit(jax.vmap(env.step))
-    for i in range(3):
-        state = step(state, jax.random.uniform(jax.random.PRNGKey(i), (BATCH, 6), minval=-0.05, maxval=0.05))
-    grasp_ids = expert.ensure_grasps(state, jnp.full(BATCH, -1, jnp.int32))
-    action, goal, _ = jax.vmap(expert.act)(state, grasp_ids)
-    assert np.all(np.asarray(grasp_ids) >= 0)
-    assert np.all(np.abs(np.asarray(action)[:, :3]) <= CONFIG.max_translation + 1e-6)
-    hand_pos, hand_rot = jax.vmap(lambda d: control.hand_pose(d, env.index))(state.data)
-    rots, poss = jax.vmap(expert._world_grasps)(state)
-    g_pos = np.asarray(poss)[np.arange(BATCH), np.asarray(grasp_ids)]
-    # The goal translation, mapped back to the world, is the chosen grasp's position.
-    world = np.asarray(hand_pos) + np.einsum("bij,bj->bi", np.asarray(hand_rot), np.asarray(goal)[:, 4:])
-    np.testing.assert_allclose(world, g_pos, atol=1e-4)
+    """DAgger: after DART's random actions (states the expert did not choose) it keeps labelling the same grasp.
+
+    The goal g is the grasp in the current hand frame; mapped to the object frame through the hand and object
+    poses it must stay fixed for the whole policy phase, perturbed or not (the object may be pushed)."""
+    _, _, _, noisy = setup
+    policy = np.asarray(noisy["policy_step"])
+    goals, pos, rot, obj = (np.asarray(noisy[k]) for k in ("goals", "hand_pos", "hand_rot", "object_pose"))
+    world = pos + np.einsum("btij,btj->bti", rot, goals[..., 4:])
+    for b in range(BATCH):
+        local = [_quat_matrix(o[3:]).T @ (w - o[:3]) for w, o in zip(world[b][policy[b]], obj[b][policy[b]])]
+        assert np.abs(np.asarray(local) - local[0]).max() < 1e-3
+    labels = np.asarray(noisy["expert_actions"])[np.asarray(noisy["perturbed"])]
+    assert len(labels) and np.all(np.isfinite(labels))
+
+
+def _quat_matrix(q):
+    from gatac_jax.sim.objects import _quat_to_matrix
+    return _quat_to_matrix(np.asarray(q, dtype=np.float64))

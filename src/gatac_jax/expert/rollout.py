@@ -14,6 +14,7 @@ import jax.numpy as jnp
 
 from gatac_jax.env.grasp import POLICY, GraspEnv
 from gatac_jax.expert.policy import Expert
+from gatac_jax.sim import control
 
 
 @dataclasses.dataclass(frozen=True)
@@ -45,6 +46,8 @@ def expert_episodes(env: GraspEnv, expert: Expert, keys: jax.Array, object_ids: 
 
     Returns per env: success (B,) bool, fell (B,), steps (B,) policy steps taken, perturbed (B, T) DART flags,
     policy_step (B, T), at_grasp (B, T), goals (B, T, 7), actions (B, T, 6) executed, expert_actions (B, T, 6),
+    hand_pos (B, T, 3), hand_rot (B, T, 3, 3) and object_pose (B, T, 7: xyz, wxyz) of the state the step
+    started from,
     where T = env.config.steps_per_episode and step t's goal and expert action are computed from the state
     before it.
     """
@@ -59,7 +62,10 @@ def expert_episodes(env: GraspEnv, expert: Expert, keys: jax.Array, object_ids: 
         action, perturbed = jax.vmap(lambda k, s, a: dart_action(k, s, a, dart, dart_prob))(
             jax.random.split(key, batch), state.info["step"], expert_action)
         next_state = jax.vmap(env.step)(state, action, at_grasp & ~perturbed, jnp.zeros(batch, bool))
+        hand_pos, hand_rot = jax.vmap(lambda d: control.hand_pose(d, env.index))(state.data)
         out = {"perturbed": perturbed & next_state.info["policy_step"], "policy_step": next_state.info["policy_step"],
+               "hand_pos": hand_pos, "hand_rot": hand_rot, "object_pose": jax.vmap(
+                   lambda d: jnp.concatenate(env.object_pose(d)))(state.data),
                "at_grasp": at_grasp & (state.info["phase"] == POLICY) & ~state.done,
                "goals": goal, "actions": action, "expert_actions": expert_action}
         return next_state, out
