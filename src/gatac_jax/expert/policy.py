@@ -98,12 +98,15 @@ class Expert:
         self.grasp_valid = jnp.asarray(grasp_valid)
 
     # ------------------------------------------------------------------ poses
-    def _world_grasps(self, state) -> tuple[jax.Array, jax.Array]:
-        """All grasps of the env's object in the world: rotations (G, 3, 3), hand positions (G, 3)."""
+    def _world_grasps(self, state, grasp_id: jax.Array | None = None) -> tuple[jax.Array, jax.Array]:
+        """Grasps of the env's object in the world: rotations (G, 3, 3) and hand positions (G, 3), or only grasp
+        `grasp_id`'s ((3, 3), (3,)) when given (the per-step path needs just the chosen one)."""
         obj_pos, obj_quat = self.env.object_pose(state.data)
         obj_rot = geometry.quat_wxyz_to_matrix(obj_quat)
         local = self.grasp_poses[state.info["object_id"]]
-        return obj_rot @ local[:, :3, :3], obj_pos + local[:, :3, 3] @ obj_rot.T
+        if grasp_id is not None:
+            local = local[grasp_id]
+        return obj_rot @ local[..., :3, :3], obj_pos + local[..., :3, 3] @ obj_rot.T
 
     def choose(self, state) -> jax.Array:
         """Index of the grasp to pursue from `state` (see the module docstring)."""
@@ -146,8 +149,7 @@ class Expert:
         Returns (action (6,), goal (7,), at_grasp () bool).
         """
         cfg, ecfg = self.config, self.env.config
-        rots, poss = self._world_grasps(state)
-        g_rot, g_pos = rots[grasp_id], poss[grasp_id]
+        g_rot, g_pos = self._world_grasps(state, grasp_id)
         hand_pos, hand_rot = control.hand_pose(state.data, self.env.index)
         approach = g_rot[:, 2]
 

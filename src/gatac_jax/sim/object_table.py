@@ -25,6 +25,7 @@ import numpy as np
 from mujoco import mjx
 
 from gatac_jax.sim.objects import ObjectSpec, Part
+from gatac_jax.sim.scene import add_object_body
 
 BATCHABLE_KINDS = ("box", "capsule", "sphere")
 UNUSED_SIZE = 1e-3  # m: half extent / radius of an unused slot
@@ -172,8 +173,6 @@ def _object_row(obj: ObjectSpec, layout: tuple[str, ...], rgba) -> dict[str, np.
 def _mass_properties(obj: ObjectSpec) -> dict[str, np.ndarray]:
     """Mass, COM, principal frame and inertia of `obj` as MuJoCo derives them from its parts (uniform density),
     plus the free body's inverse weights, which the constraint solver uses to scale contact softness."""
-    from gatac_jax.sim.scene import add_object_body  # scene imports this module's users; avoid a cycle
-
     spec = mujoco.MjSpec()
     add_object_body(spec, obj, pos=(0.0, 0.0, 1.0))
     model = spec.compile()
