@@ -2,7 +2,7 @@
 
 import pytest
 
-from gatac_jax import bench, train
+from gatac_jax import bench, evaluate, train
 
 
 @pytest.mark.parametrize("argv", [
@@ -20,22 +20,28 @@ def test_bench_rejects_bad_arguments(argv, capsys):
     assert "error" in capsys.readouterr().err
 
 
-def test_train_rejects_bad_arguments(capsys):
-    with pytest.raises(SystemExit) as exc:
-        train.main(["--num-envs", "0"])
-    assert exc.value.code == 2
-    assert "--num-envs" in capsys.readouterr().err
-
-
-@pytest.mark.parametrize("argv, message", [
-    (["--episodes", "0"], "--episodes"),
-    (["--num-envs", "0"], "--num-envs"),
-])
-def test_expert_gate_rejects_bad_arguments(argv, message, capsys):
+def _gate_main(argv):
     from gatac_jax.expert import __main__ as gate
 
+    return gate.main(argv)
+
+
+@pytest.mark.parametrize("main, argv, message", [
+    (train.main, ["--num-envs", "0"], "--num-envs"),
+    (train.main, ["--algo", "sac"], "--algo"),
+    (train.main, ["--q", "0"], "q must be"),
+    (train.main, ["--camera", "none"], "camera"),
+    (train.main, ["--camera", "5"], "camera"),
+    (train.main, ["--lam", "2"], "lam"),
+    (train.main, ["--updates", "0"], "--updates"),
+    (evaluate.main, ["--checkpoint", "x", "--episodes", "0"], "--episodes"),
+    (evaluate.main, [], "--checkpoint"),
+    (_gate_main, ["--episodes", "0"], "--episodes"),
+    (_gate_main, ["--num-envs", "0"], "--num-envs"),
+])
+def test_entry_points_reject_bad_arguments(main, argv, message, capsys):
     with pytest.raises(SystemExit) as exc:
-        gate.main(argv)
+        main(argv)
     assert exc.value.code == 2
     assert message in capsys.readouterr().err
 

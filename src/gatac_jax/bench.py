@@ -122,22 +122,24 @@ def bench_update(preset: str, batch: int, algo: str, steps: int, num_points: int
     }
     hyper = Hyper(jnp.asarray(1.5), jnp.asarray(0.01), jnp.asarray(0.9))
 
-    def one(state, key):
+    def one(state, rows, key):
         return agent.update(config, state, rows, key, hyper)
 
+    # The batch is an argument, not a closed-over constant: XLA would otherwise fold work on it at compile time
+    # (an earlier version did, and timed updates ~3x faster than training runs them).
     @jax.jit
-    def run(state, key):
-        state, metrics = jax.lax.scan(one, state, jax.random.split(key, steps))
+    def run(state, rows, key):
+        state, metrics = jax.lax.scan(lambda s, k: one(s, rows, k), state, jax.random.split(key, steps))
         return state, metrics["critic_loss"][-1]
 
     t0 = time.perf_counter()
-    compiled = run.lower(state, key).compile()
+    compiled = run.lower(state, rows, key).compile()
     compile_s = time.perf_counter() - t0
-    flops = jax.jit(one).lower(state, key).compile().cost_analysis()
+    flops = jax.jit(one).lower(state, rows, key).compile().cost_analysis()
     flops = flops[0] if isinstance(flops, (list, tuple)) else flops
-    jax.block_until_ready(compiled(state, key))
+    jax.block_until_ready(compiled(state, rows, key))
     t0 = time.perf_counter()
-    _, loss = jax.block_until_ready(compiled(state, jax.random.PRNGKey(1)))
+    _, loss = jax.block_until_ready(compiled(state, rows, jax.random.PRNGKey(1)))
     elapsed = time.perf_counter() - t0
     if not bool(jnp.isfinite(loss)):
         raise RuntimeError("non-finite loss in the update benchmark")

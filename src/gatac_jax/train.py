@@ -1,76 +1,225 @@
-"""`python -m gatac_jax.train`: the main job.
+"""`python -m gatac_jax.train`: train GA-TAC (default, q = 1.5), GA-DDPG or BC on the grasping environment.
 
-Training is not built yet: the learner core exists (`gatac_jax.learn`), the expert and the training loop do not.
-Until they do, this command runs the environment demo: a batch of tabletop episodes in which the scripted oracle (`env/oracle.py`) grasps a 5 x 5 x 10 cm box from the top and a
-can from the side, starting from GA-DDPG's random initial hand poses, and reports how many it lifted.
+Each iteration is one compiled program: an episode in each of --num-envs envs (an expert iteration with DART, or a
+policy iteration with expert-initialised starts and DAgger labels), the transitions into the expert / online
+buffers, then --updates-per-episode x --num-envs gradient updates. The host only logs (a progress bar,
+<out>/metrics.csv, TensorBoard events in <out>/tensorboard), evaluates the deterministic policy on the eval objects
+every --eval-every iterations, and saves orbax checkpoints (<out>/checkpoints) that --resume continues from.
+With no arguments it runs the `cpu` preset, sized for ~30 minutes on 2 CPU cores. Evaluate a run with
+`python -m gatac_jax.evaluate --checkpoint <out>`.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import functools
+import json
+import logging
+import math
 import sys
 import time
+from pathlib import Path
 
-import jax
-import jax.numpy as jnp
-import numpy as np
-
-from gatac_jax.config import EnvConfig
 from gatac_jax.jax_setup import enable_compilation_cache
+from gatac_jax.training.config import ALGOS, PRESET_DEFAULTS, TrainConfig, with_preset
+
+log = logging.getLogger("gatac_jax.train")
 
 
-def run_oracle_demo(num_envs: int, seed: int, horizon: int) -> dict[str, float]:
-    """Oracle episodes from random resets, box (top-down) and can (side); returns success rate per object."""
-    from gatac_jax.env import oracle
-    from gatac_jax.env.grasp import GraspEnv
-    from gatac_jax.sim import control, objects
+def parse_args(argv: list[str]) -> tuple[argparse.Namespace, TrainConfig]:
+    d = TrainConfig()
+    cpu = PRESET_DEFAULTS["cpu"]
+    p = argparse.ArgumentParser(prog="python -m gatac_jax.train", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--algo", choices=ALGOS, default=d.algo, help=f"bc, ddpg (GA-DDPG) or tac (GA-TAC; default)")
+    p.add_argument("--q", type=float, default=d.q, help=f"Tsallis entropic index, tac only (default {d.q})")
+    p.add_argument("--alpha", type=float, default=d.alpha, help=f"entropy weight, tac only (default {d.alpha})")
+    p.add_argument("--lam", type=float, default=d.lam, help=f"BC weight; RL gets 1 - lam (default {d.lam})")
+    p.add_argument("--seed", type=int, default=d.seed, help=f"PRNG seed (default {d.seed})")
+    p.add_argument("--preset", choices=sorted(PRESET_DEFAULTS), default="cpu",
+                   help="cpu (default: small encoder, sized for 2 cores) or paper (GA-DDPG's sizes, for a GPU)")
+    p.add_argument("--num-envs", type=int, help=f"envs per iteration (default: cpu {cpu['num_envs']}, "
+                                                f"paper {PRESET_DEFAULTS['paper']['num_envs']})")
+    p.add_argument("--updates", type=int, help=f"gradient updates in all (default: cpu {cpu['updates']}, "
+                                               f"paper {PRESET_DEFAULTS['paper']['updates']})")
+    p.add_argument("--batch-size", type=int, help="transitions per update (default: cpu 128, paper 256)")
+    p.add_argument("--updates-per-episode", type=float, default=d.updates_per_episode,
+                   help="gradient updates per collected episode (default GA-DDPG's 20 per 7 = 2.857)")
+    p.add_argument("--replay-capacity", type=int, help="transitions per buffer (default: cpu 20000, paper 500000)")
+    p.add_argument("--objects", default=d.objects, help="train (procedural shapes; default), ycb, or a mesh "
+                                                        "file / folder (needs --scale)")
+    p.add_argument("--scale", type=float, default=None, help="mesh units -> metres, for mesh paths")
+    p.add_argument("--object-count", type=int, default=d.object_count,
+                   help=f"procedural training shapes (default {d.object_count})")
+    p.add_argument("--eval-objects", default=d.eval_objects, help="objects of the periodic evaluation (default ycb)")
+    p.add_argument("--camera", help="wrist camera HxW (default: cpu 56x56, paper 112x112)")
+    p.add_argument("--horizon", type=int, default=d.horizon, help=f"policy steps per episode (default {d.horizon})")
+    p.add_argument("--out", type=Path, help="run folder (default runs/<algo>[-q<q>]-seed<seed>)")
+    p.add_argument("--resume", action="store_true", help="continue from the latest checkpoint in --out")
+    p.add_argument("--eval-every", type=int, default=d.eval_every,
+                   help=f"iterations between evaluations, 0 for none (default {d.eval_every})")
+    p.add_argument("--eval-episodes", type=int, default=d.eval_episodes,
+                   help=f"episodes per evaluation over the eval objects (default {d.eval_episodes})")
+    p.add_argument("--checkpoint-every", type=int, default=d.checkpoint_every,
+                   help=f"iterations between checkpoints; one is also written at the end (default "
+                        f"{d.checkpoint_every})")
+    p.add_argument("--profile", type=Path, help="write a jax.profiler trace of iterations 2-3 to this folder")
+    p.add_argument("--no-progress", action="store_true", help="plain log lines instead of the progress bar")
+    args = p.parse_args(argv)
+    try:
+        config = with_preset(
+            args.preset, algo=args.algo, q=args.q, alpha=args.alpha, lam=args.lam, seed=args.seed,
+            num_envs=args.num_envs, updates=args.updates, batch_size=args.batch_size,
+            updates_per_episode=args.updates_per_episode, replay_capacity=args.replay_capacity,
+            objects=args.objects, scale=args.scale, object_count=args.object_count,
+            eval_objects=args.eval_objects, camera=args.camera, horizon=args.horizon, eval_every=args.eval_every,
+            eval_episodes=args.eval_episodes, checkpoint_every=args.checkpoint_every)
+    except ValueError as err:
+        p.error(str(err))
+    if args.out is None:
+        q = f"-q{config.q:g}" if config.algo == "tac" else ""
+        args.out = Path("runs") / f"{config.algo}{q}-seed{config.seed}"
+    return args, config
 
-    grasps = {
-        objects.TEST_BOX.name: (objects.TEST_BOX, lambda p, q: oracle.top_down_grasp(p, oracle.object_yaw(q),
-                                                                                      p[2] + 0.025)),
-        objects.TEST_CAN.name: (objects.TEST_CAN, lambda p, q: oracle.side_grasp(p, p[2] + 0.01)),
-    }
-    results = {}
-    for name, (obj, grasp_fn) in grasps.items():
-        env = GraspEnv(obj, EnvConfig(horizon=horizon))
 
-        def policy(state, env=env, grasp_fn=grasp_fn):
-            hand_pos, hand_rot = control.hand_pose(state.data, env.index)
-            grasp_pos, grasp_rot = grasp_fn(*env.object_pose(state.data))
-            return oracle.oracle_action(hand_pos, hand_rot, grasp_pos, grasp_rot)
+def quiet_logging() -> None:
+    """Our progress at INFO; orbax (through absl) and the per-object grasp counts only at WARNING."""
+    logging.basicConfig(level=logging.WARNING, format="%(message)s")
+    logging.getLogger("gatac_jax").setLevel(logging.INFO)
+    logging.getLogger("gatac_jax.objects").setLevel(logging.WARNING)
+    logging.getLogger("absl").setLevel(logging.WARNING)
 
-        @jax.jit
-        def episode(keys, env=env, policy=policy):
-            state = jax.vmap(env.reset)(keys)
 
-            def body(s, _):
-                return jax.vmap(env.step)(s, jax.vmap(policy)(s)), None
-
-            state, _ = jax.lax.scan(body, state, None, length=env.config.steps_per_episode)
-            return state.info["success"], state.done
-
-        t0 = time.perf_counter()
-        success, done = episode(jax.random.split(jax.random.PRNGKey(seed), num_envs))
-        assert bool(done.all())
-        results[name] = float(jnp.mean(success))
-        print(f"  {name:>16}: {int(np.sum(success))}/{num_envs} lifted > 8 cm "
-              f"({time.perf_counter() - t0:.0f} s incl. compile)", flush=True)
-    return results
+def _fail(message: str) -> int:
+    print(f"error: {message}", file=sys.stderr)
+    return 2
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m gatac_jax.train", description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--num-envs", type=int, default=16, help="episodes per object (default 16)")
-    parser.add_argument("--seed", type=int, default=0, help="PRNG seed (default 0)")
-    parser.add_argument("--horizon", type=int, default=24, help="policy steps per episode (default 24)")
-    args = parser.parse_args(argv)
-    if args.num_envs < 1 or args.horizon < 1:
-        parser.error("--num-envs and --horizon must be >= 1")
+    args, config = parse_args(sys.argv[1:] if argv is None else argv)
+    quiet_logging()
     enable_compilation_cache()
-    print("gatac-jax: training is not implemented yet (the expert and the training loop are pending).")
-    print(f"Environment demo on {jax.devices()[0].device_kind}: scripted oracle grasps from random initial poses")
-    run_oracle_demo(args.num_envs, args.seed, args.horizon)
+    from gatac_jax.objects.mesh_import import MeshImportError
+    from gatac_jax.training import checkpoint
+
+    run_dir: Path = args.out
+    start_progress: dict = {}
+    if args.resume:
+        try:
+            stored, start_progress, step = checkpoint.load_config(run_dir)
+        except checkpoint.CheckpointError as err:
+            return _fail(f"--resume: {err}")
+        diffs = stored.mismatches(config)
+        if diffs:
+            return _fail(f"--resume: checkpoint {run_dir} was written with another config "
+                         f"(checkpoint != now): {'; '.join(diffs)}")
+    elif checkpoint.latest_step(run_dir) is not None:
+        return _fail(f"{run_dir} already holds checkpoints: pass --resume to continue it, or another --out")
+    try:
+        return _train(args, config, run_dir, start_progress)
+    except (MeshImportError, checkpoint.CheckpointError, ValueError) as err:
+        return _fail(str(err))
+
+
+@functools.lru_cache(maxsize=2)
+def trainer_for(config: TrainConfig):
+    """The Trainer of `config` (objects loaded, programs jitted), one per config in a process: runs that differ
+    only in their length or schedule (a resumed run, the tests) reuse its compiled programs instead of tracing
+    again. Call with `run_key(config)`."""
+    from gatac_jax.training.trainer import Trainer
+
+    lib, eval_objects = _load_objects(config)
+    return Trainer(config, lib, eval_objects)
+
+
+def run_key(config: TrainConfig) -> TrainConfig:
+    """`config` with the fields that do not change the compiled programs set to fixed values."""
+    return dataclasses.replace(config, updates=1, eval_episodes=1, checkpoint_every=1)
+
+
+def _load_objects(config: TrainConfig):
+    from gatac_jax.objects import library
+
+    lib = library.load(config.objects, config.scale, count=config.object_count)
+    if config.eval_every == 0 or config.eval_objects == config.objects:
+        return lib, None  # evaluation (if any) on the training objects
+    return lib, library.object_set(config.eval_objects, None, count=config.object_count)
+
+
+def _train(args, config: TrainConfig, run_dir: Path, start_progress: dict) -> int:
+    import jax
+    import numpy as np
+
+    from gatac_jax.training import checkpoint
+    from gatac_jax.training.logs import MetricsLog, plot_learning_curve
+    from gatac_jax.training.progress import Progress
+    from gatac_jax.training.trainer import init_carry
+    t_setup = time.perf_counter()
+    trainer = trainer_for(run_key(config))
+    carry = init_carry(config)
+    start = 0
+    if args.resume:
+        carry = checkpoint.restore_carry(run_dir, carry)
+        start = int(carry.iteration)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    (run_dir / "config.json").write_text(json.dumps(config.to_dict(), indent=2) + "\n")
+    hyper = config.hyper()
+    total = config.iterations
+    log.info("gatac-jax train: %s on %s, %d objects, %d envs x %d steps per iteration, %d updates per iteration, "
+             "%d iterations (%d updates), out %s", config.algo + (f" q={config.q:g}" if config.algo == "tac" else ""),
+             jax.devices()[0].device_kind, trainer.env.num_objects, config.num_envs, trainer.env.config.steps_per_episode,
+             config.updates_per_iteration, total, config.updates, run_dir)
+    if start >= total:
+        log.info("checkpoint %d already reached %d iterations: nothing to do", start, total)
+        return 0
+
+    t0 = time.perf_counter()
+    compiled = trainer.iteration.lower(carry, hyper).compile()
+    log.info("setup %.0f s, compiled the iteration in %.0f s", t0 - t_setup, time.perf_counter() - t0)
+
+    metrics_log = MetricsLog(run_dir, resume_after=start if args.resume else None)
+    wall = float(start_progress.get("wall_s", 0.0))
+    eval_per_object = max(1, math.ceil(config.eval_episodes / trainer.evaluator.env.num_objects))
+    progress = Progress(total, start, enabled=not args.no_progress)
+    profiling = False
+    try:
+        for it in range(start, total):
+            if args.profile is not None and it == start + 2:
+                jax.profiler.start_trace(str(args.profile))
+                profiling = True
+            t_it = time.perf_counter()
+            carry, metrics = compiled(carry, hyper)
+            metrics = {k: float(v) for k, v in jax.device_get(metrics).items()}
+            dt = time.perf_counter() - t_it
+            if profiling and it == start + 3:
+                jax.profiler.stop_trace()
+                profiling = False
+            updates = 0 if it < config.warmup_iterations else config.updates_per_iteration
+            metrics.update({"time/iteration_s": dt, "time/actions_per_s": metrics["transitions"] / dt,
+                            "time/updates_per_s": updates / dt})
+            done = it + 1
+            if config.eval_every and (done % config.eval_every == 0 or done == total):
+                t_eval = time.perf_counter()
+                ev = trainer.evaluator.run(carry.agent.actor_params, eval_per_object, seed=config.seed + 10_000)
+                metrics.update({"eval/success": float(np.mean(ev["success"])),
+                                "eval/std": float(np.std(ev["success"])), "time/eval_s": time.perf_counter() - t_eval})
+            wall += time.perf_counter() - t_it
+            metrics["time/wall_s"] = wall
+            metrics_log.write(done, metrics)
+            progress.update(done, metrics)
+            if done % config.checkpoint_every == 0 or done == total:
+                checkpoint.save(run_dir, done, carry, config, {"iteration": done, "wall_s": wall,
+                                                               "updates": int(metrics["updates_done"])})
+    finally:
+        progress.close()
+        metrics_log.close()
+        if profiling:
+            jax.profiler.stop_trace()
+    title = f"{config.algo}" + (f" q={config.q:g}" if config.algo == "tac" else "") + f", seed {config.seed}"
+    plot_learning_curve(run_dir / "metrics.csv", run_dir / "learning_curve.png", title)
+    log.info("done: %d iterations, %d updates, %.0f s; checkpoint, metrics.csv, learning_curve.png in %s",
+             total, int(metrics["updates_done"]), wall, run_dir)
     return 0
 
 

@@ -160,8 +160,9 @@ def load(name: str, scale: float | None = None, count: int = TRAIN_COUNT, seed: 
         log.info("grasps %-32s %3d", obj.name, n)
     keep = counts > 0
     if not keep.all():
-        log.warning("dropping %d objects without grasps: %s", int((~keep).sum()),
-                    ", ".join(o.name for o, k in zip(objects, keep) if not k))
+        dropped = [o.name for o, k in zip(objects, keep) if not k]
+        log.warning("dropping %d objects without grasps: %s%s", len(dropped), ", ".join(dropped[:8]),
+                    f" and {len(dropped) - 8} more" if len(dropped) > 8 else "")
     if not keep.any():
         raise ValueError(f"objects {name!r}: no object has a collision-free grasp")
     log.info("%s: %d objects, %d grasps (min %d, median %d per object)", name, int(keep.sum()),

@@ -1,0 +1,147 @@
+"""`python -m gatac_jax.evaluate --checkpoint RUN_DIR [RUN_DIR ...]`: per-object success of trained policies.
+
+Loads each run's latest orbax checkpoint (or --step), runs the deterministic policy (tanh of the mean; the
+point-cloud trigger decides when to grasp) for --episodes per object under each of --seeds evaluation seeds, and
+prints the paper's Table 1 layout: one row per object, one column per checkpoint, mean +- std over the seeds.
+Writes the table as markdown (--markdown) and CSV (--csv), and JSON (--json) in the expert gate's shape with a
+`std` beside each `success` (several checkpoints: {"checkpoints": {label: ...}}).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import dataclasses
+import functools
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from gatac_jax.jax_setup import enable_compilation_cache
+
+EVAL_SEED_BASE = 123_456  # GA-DDPG's test-script seed; seed s of --seeds uses EVAL_SEED_BASE + s
+
+
+def parse_args(argv):
+    p = argparse.ArgumentParser(prog="python -m gatac_jax.evaluate", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--checkpoint", nargs="+", required=True, type=Path, metavar="RUN_DIR",
+                   help="run folders written by train (their checkpoints/ subfolder)")
+    p.add_argument("--step", type=int, help="checkpoint iteration to load (default: the latest of each run)")
+    p.add_argument("--objects", default="ycb", help="ycb (default), train, or a mesh file / folder (needs --scale)")
+    p.add_argument("--scale", type=float, help="mesh units -> metres, for mesh paths")
+    p.add_argument("--episodes", type=int, default=30, help="episodes per object and seed (default 30)")
+    p.add_argument("--seeds", type=int, default=3, help="evaluation seeds (default 3)")
+    p.add_argument("--num-envs", type=int, help="envs per batch (default: the run's --num-envs)")
+    p.add_argument("--json", type=Path, metavar="FILE", help="write the results as JSON")
+    p.add_argument("--csv", type=Path, metavar="FILE", help="write the table as CSV")
+    p.add_argument("--markdown", type=Path, metavar="FILE", help="write the table as markdown")
+    args = p.parse_args(argv)
+    for name in ("episodes", "seeds", "num_envs"):
+        value = getattr(args, name)
+        if value is not None and value < 1:
+            p.error(f"--{name.replace('_', '-')} must be >= 1")
+    return args
+
+
+@functools.lru_cache(maxsize=4)
+def _evaluator(config, objects):
+    """One PolicyEvaluator (and its compiled program) per distinct config and object set."""
+    from gatac_jax.training.trainer import PolicyEvaluator
+
+    return PolicyEvaluator(config, objects)
+
+
+def evaluate_run(run_dir: Path, step: int | None, objects, episodes: int, seeds: int,
+                 num_envs: int | None) -> dict:
+    """Gate-shaped results of one run: {objects: {name: {success, std, episodes}}, overall, overall_std, ...}."""
+    from gatac_jax.train import run_key
+    from gatac_jax.training import checkpoint
+    from gatac_jax.training.trainer import init_carry
+
+    config, progress, step = checkpoint.load_config(run_dir, step)
+    carry = checkpoint.restore_carry(run_dir, init_carry(config), step)
+    if num_envs is not None:
+        config = dataclasses.replace(config, num_envs=num_envs)
+    # Runs that differ only in what cannot change the policy's program (seed, q, length...) share one.
+    evaluator = _evaluator(dataclasses.replace(run_key(config), seed=0, q=1.0, alpha=0.0, lam=0.0), objects)
+    per_seed = np.stack([evaluator.run(carry.agent.actor_params, episodes, EVAL_SEED_BASE + s)["success"]
+                         for s in range(seeds)])  # (seeds, K)
+    overall = per_seed.mean(axis=1)
+    return {"objects": {name: {"success": float(per_seed[:, i].mean()), "std": float(per_seed[:, i].std()),
+                               "episodes": episodes * seeds} for i, name in enumerate(evaluator.names)},
+            "overall": float(overall.mean()), "overall_std": float(overall.std()),
+            "checkpoint": str(run_dir), "step": step, "updates": progress.get("updates"), "algo": config.algo,
+            "q": config.q}
+
+
+def table_rows(results: dict[str, dict]) -> tuple[list[str], list[list[str]]]:
+    """Header and rows of the Table-1 layout: object, then 'mean +- std' per checkpoint; the last row is the mean."""
+    labels = list(results)
+    names = list(next(iter(results.values()))["objects"])
+    header = ["object"] + labels
+    rows = [[n] + [f"{r['objects'][n]['success']:.3f} ± {r['objects'][n]['std']:.3f}" for r in results.values()]
+            for n in names]
+    rows.append(["mean"] + [f"{r['overall']:.3f} ± {r['overall_std']:.3f}" for r in results.values()])
+    return header, rows
+
+
+def markdown(header, rows) -> str:
+    lines = ["| " + " | ".join(header) + " |", "| --- |" + " ---: |" * (len(header) - 1)]
+    lines += ["| " + " | ".join(r) + " |" for r in rows]
+    return "\n".join(lines) + "\n"
+
+
+def _label(run_dir: Path, taken: set[str]) -> str:
+    label = run_dir.absolute().name
+    while label in taken:
+        label = f"{run_dir.absolute().parent.name}/{label}"
+        run_dir = run_dir.absolute().parent
+    return label
+
+
+def main(argv=None) -> int:
+    args = parse_args(sys.argv[1:] if argv is None else argv)
+    from gatac_jax.train import quiet_logging
+
+    quiet_logging()
+    enable_compilation_cache()
+    from gatac_jax.objects import library
+    from gatac_jax.objects.mesh_import import MeshImportError
+    from gatac_jax.training.checkpoint import CheckpointError
+
+    try:
+        objects = library.object_set(args.objects, args.scale)
+        results: dict[str, dict] = {}
+        for run_dir in args.checkpoint:
+            label = _label(run_dir, set(results))
+            results[label] = evaluate_run(run_dir, args.step, objects, args.episodes, args.seeds, args.num_envs)
+            print(f"{label}: overall {results[label]['overall']:.3f} ± {results[label]['overall_std']:.3f}",
+                  flush=True)
+    except (CheckpointError, MeshImportError, ValueError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    header, rows = table_rows(results)
+    table = markdown(header, rows)
+    print(f"\nSuccess on {args.objects} ({args.episodes} episodes x {args.seeds} seeds per object; mean ± std over "
+          f"seeds)\n\n{table}", end="")
+    if args.markdown:
+        args.markdown.write_text(table)
+    if args.csv:
+        with args.csv.open("w", newline="") as f:
+            writer = csv.writer(f)
+            writer.writerow(["object"] + [f"{lab} {k}" for lab in results for k in ("success", "std")])
+            for name in next(iter(results.values()))["objects"]:
+                writer.writerow([name] + [f"{r['objects'][name][k]:.4f}" for r in results.values()
+                                          for k in ("success", "std")])
+            writer.writerow(["mean"] + [f"{r[k]:.4f}" for r in results.values() for k in ("overall", "overall_std")])
+    if args.json:
+        payload = next(iter(results.values())) if len(results) == 1 else {"checkpoints": results}
+        args.json.write_text(json.dumps(payload, indent=2) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

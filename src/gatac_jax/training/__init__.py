@@ -1,0 +1,1 @@
+"""Training: configuration, the compiled rollout + update iteration, checkpoints and logs."""

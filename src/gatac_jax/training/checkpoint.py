@@ -1,0 +1,98 @@
+"""Orbax checkpoints of a training run: the whole `Carry` (parameters, optimiser states, targets, both replay
+buffers with their insert/size metadata, the PRNG key, the iteration), the TrainConfig and host-side progress.
+
+Layout: `<out>/checkpoints/<iteration>/{carry, config, progress}`. Orbax writes each checkpoint into a temporary
+folder and renames it when complete, so an interrupted save leaves the previous checkpoint intact; the latest
+`max_to_keep` are kept. The carry is stored as a flat dict of its leaves (in `jax.tree` order) and rebuilt on a
+template from the same config, after checking every leaf's shape and dtype.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import orbax.checkpoint as ocp
+
+from gatac_jax.training.config import TrainConfig
+
+
+class CheckpointError(ValueError):
+    """A checkpoint that is missing, unreadable or does not belong to this configuration."""
+
+
+def checkpoint_dir(run_dir: str | Path) -> Path:
+    return Path(run_dir).absolute() / "checkpoints"
+
+
+def _manager(run_dir: str | Path, create: bool, max_to_keep: int = 2) -> ocp.CheckpointManager:
+    options = ocp.CheckpointManagerOptions(max_to_keep=max_to_keep, create=create,
+                                           enable_async_checkpointing=False)
+    return ocp.CheckpointManager(checkpoint_dir(run_dir), options=options,
+                                 item_names=("carry", "config", "progress"))
+
+
+def _leaves(tree: Any) -> dict[str, Any]:
+    return {f"leaf_{i:05d}": leaf for i, leaf in enumerate(jax.tree.leaves(tree))}
+
+
+def save(run_dir: str | Path, step: int, carry: Any, config: TrainConfig, progress: dict[str, Any]) -> None:
+    """Writes checkpoint `step` (the iteration count) atomically; returns when it is on disk."""
+    with _manager(run_dir, create=True) as manager:
+        manager.save(step, args=ocp.args.Composite(
+            carry=ocp.args.StandardSave(_leaves(carry)), config=ocp.args.JsonSave(config.to_dict()),
+            progress=ocp.args.JsonSave(progress)), force=True)
+        manager.wait_until_finished()
+
+
+def latest_step(run_dir: str | Path) -> int | None:
+    if not checkpoint_dir(run_dir).is_dir():
+        return None
+    with _manager(run_dir, create=False) as manager:
+        return manager.latest_step()
+
+
+def _require_step(run_dir: str | Path, step: int | None) -> int:
+    found = latest_step(run_dir)
+    if found is None:
+        raise CheckpointError(f"no checkpoint in {checkpoint_dir(run_dir)}")
+    return found if step is None else step
+
+
+def load_config(run_dir: str | Path, step: int | None = None) -> tuple[TrainConfig, dict[str, Any], int]:
+    """(config, progress, step) of checkpoint `step` (default: the latest)."""
+    step = _require_step(run_dir, step)
+    try:
+        with _manager(run_dir, create=False) as manager:
+            out = manager.restore(step, args=ocp.args.Composite(config=ocp.args.JsonRestore(),
+                                                                progress=ocp.args.JsonRestore()))
+        return TrainConfig.from_dict(dict(out["config"])), dict(out["progress"]), step
+    except CheckpointError:
+        raise
+    except Exception as err:  # orbax raises many kinds; the user needs to know which checkpoint failed
+        raise CheckpointError(f"cannot read checkpoint {checkpoint_dir(run_dir) / str(step)}: {err}") from err
+
+
+def restore_carry(run_dir: str | Path, template: Any, step: int | None = None) -> Any:
+    """The carry of checkpoint `step`, rebuilt on `template` (a carry of the same config, e.g. `Trainer.init()`)."""
+    step = _require_step(run_dir, step)
+    leaves, treedef = jax.tree.flatten(template)
+    abstract = {f"leaf_{i:05d}": jax.ShapeDtypeStruct(np.shape(x), x.dtype) for i, x in enumerate(leaves)}
+    try:
+        with _manager(run_dir, create=False) as manager:
+            stored = manager.restore(step, args=ocp.args.Composite(carry=ocp.args.StandardRestore(abstract)))["carry"]
+    except Exception as err:
+        raise CheckpointError(f"cannot restore checkpoint {checkpoint_dir(run_dir) / str(step)}: {err}") from err
+    if set(stored) != set(abstract):
+        raise CheckpointError(f"checkpoint {step} holds {len(stored)} arrays, this config needs {len(abstract)}")
+    for name, want in abstract.items():
+        got = stored[name]
+        if tuple(got.shape) != tuple(want.shape) or got.dtype != want.dtype:
+            raise CheckpointError(f"checkpoint {step}: array {name} is {got.dtype}{tuple(got.shape)}, "
+                                  f"this config needs {want.dtype}{tuple(want.shape)}")
+    # Through numpy: orbax returns arrays committed to a device, and a committed input changes the compiled
+    # program's cache key, which would cost a resumed run a fresh compile of the iteration.
+    return jax.tree.unflatten(treedef, [jnp.asarray(np.asarray(stored[f"leaf_{i:05d}"])) for i in range(len(leaves))])

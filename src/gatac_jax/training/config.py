@@ -1,0 +1,132 @@
+"""TrainConfig: every default of a training run, its presets, and its round trip through a checkpoint.
+
+Defaults follow GA-DDPG's protocol (`ga_ddpg.md` §4.3, §5.5) except where a 2-core CPU forces smaller numbers;
+those are the `cpu` preset's values and say so. Everything here is static (shapes, counts, switches) except q,
+alpha and lam, which enter the compiled program as traced arrays (`losses.Hyper`), so a q sweep reuses one compile.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any
+
+from gatac_jax.config import EnvConfig
+from gatac_jax.learn.agent import AgentConfig
+from gatac_jax.learn.losses import Hyper, LossConfig
+from gatac_jax.learn.pointnet2 import PRESETS
+from gatac_jax.sim.camera import parse_camera
+
+ALGOS = ("bc", "ddpg", "tac")
+
+# Per-preset defaults: what differs between a 2-core CPU run and the paper's scale.
+PRESET_DEFAULTS: dict[str, dict[str, Any]] = {
+    # ~30 minutes on 2 cores (docs/results.md): a small encoder, a 56x56 camera (a quarter of the rays; the cloud
+    # is accumulated over steps anyway), 32 envs per iteration and buffers of 20k transitions each.
+    "cpu": {"num_envs": 32, "batch_size": 128, "camera": "56x56", "replay_capacity": 20_000, "updates": 3_000},
+    # GA-DDPG's scale: its encoder, 112x112 camera, batch 256, 500k-transition buffers, 80k updates.
+    "paper": {"num_envs": 256, "batch_size": 256, "camera": "112x112", "replay_capacity": 500_000,
+              "updates": 80_000},
+}
+
+# Fields that may change when a run is resumed; every other field must match the checkpoint's.
+RESUMABLE_CHANGES = ("updates", "eval_every", "eval_episodes", "checkpoint_every")
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    algo: str = "tac"  # bc | ddpg (GA-DDPG) | tac (GA-TAC)
+    q: float = 1.5  # Tsallis entropic index (tac)
+    alpha: float = 0.2  # entropy weight (tac; TAC's constant default)
+    lam: float = 0.9  # BC weight; the RL term gets 1 - lam (GA-DDPG: 1 - mix_policy_ratio 0.1)
+    seed: int = 0
+    preset: str = "cpu"  # encoder size (learn/pointnet2.py) and the defaults in PRESET_DEFAULTS
+    objects: str = "train"  # train (procedural shapes), ycb, or a mesh file / folder
+    scale: float | None = None  # mesh units -> m, for mesh paths
+    object_count: int = 500  # procedural training shapes (objects == "train")
+    eval_objects: str = "ycb"
+    num_envs: int = 32  # envs per rollout iteration (one episode each)
+    batch_size: int = 128  # transitions per update: half expert buffer, half online buffer
+    updates: int = 3_000  # gradient updates in all (the run's length)
+    updates_per_episode: float = 20 / 7  # GA-DDPG: 20 updates per iteration of 7 one-episode workers
+    replay_capacity: int = 20_000  # transitions per buffer (expert and online)
+    warmup_iterations: int = 1  # first iterations: expert episodes only, no updates (GA-DDPG fills for 10)
+    expert_ratio: float = 0.5  # probability that an iteration is an expert (DART) iteration
+    expert_init_max: int = 15  # policy iterations: the expert acts for the first k ~ U{0..max} steps (not bc)
+    dagger_steps: tuple[int, int] = (6, 18)  # policy steps whose states may get an expert label, [start, stop)
+    dagger_prob: float = 0.5
+    explore_noise: float = 0.1  # ddpg: Gaussian std as a fraction of each action limit ...
+    explore_noise_clip: float = 0.25  # ... clipped at this fraction
+    horizon: int = 30
+    camera: str = "56x56"  # HxW of the wrist camera
+    eval_every: int = 10  # iterations between evaluations (0: none)
+    eval_episodes: int = 36  # episodes per evaluation, spread over the eval objects
+    checkpoint_every: int = 10  # iterations between checkpoints (and one at the end)
+
+    def __post_init__(self):
+        def need(ok: bool, message: str):
+            if not ok:
+                raise ValueError(message)
+
+        need(self.algo in ALGOS, f"algo must be one of {', '.join(ALGOS)}; got {self.algo!r}")
+        need(self.preset in PRESETS, f"preset must be one of {sorted(PRESETS)}; got {self.preset!r}")
+        need(self.q > 0, f"q must be > 0, got {self.q}")
+        need(self.alpha >= 0, f"alpha must be >= 0, got {self.alpha}")
+        need(0.0 <= self.lam <= 1.0, f"lam must be in [0, 1], got {self.lam}")
+        for name in ("num_envs", "batch_size", "updates", "replay_capacity", "horizon", "eval_episodes",
+                     "object_count", "checkpoint_every"):
+            need(getattr(self, name) >= 1, f"--{name.replace('_', '-')} must be >= 1, got {getattr(self, name)}")
+        need(self.updates_per_episode > 0, f"updates-per-episode must be > 0, got {self.updates_per_episode}")
+        need(self.eval_every >= 0 and self.warmup_iterations >= 0, "eval-every and warmup must be >= 0")
+        need(0.0 <= self.expert_ratio <= 1.0 and 0.0 <= self.dagger_prob <= 1.0,
+             "expert-ratio and dagger-prob must be in [0, 1]")
+        need(self.expert_init_max >= 0, "expert-init-max must be >= 0")
+        parse_camera(self.camera)  # raises ValueError on a bad value
+        need(self.camera != "none", "training needs the camera: the policy observes point clouds")
+
+    # ----------------------------------------------------------------- derived
+    @property
+    def updates_per_iteration(self) -> int:
+        return max(1, round(self.updates_per_episode * self.num_envs))
+
+    @property
+    def iterations(self) -> int:
+        """Rollout iterations to reach `updates` (warm-up iterations do no updates)."""
+        return self.warmup_iterations + math.ceil(self.updates / self.updates_per_iteration)
+
+    def env_config(self) -> EnvConfig:
+        return EnvConfig(horizon=self.horizon, camera=parse_camera(self.camera))
+
+    def agent_config(self) -> AgentConfig:
+        return AgentConfig(preset=self.preset, loss=LossConfig(algo=self.algo))
+
+    def hyper(self) -> Hyper:
+        import jax.numpy as jnp
+
+        return Hyper(q=jnp.float32(self.q), alpha=jnp.float32(self.alpha), lam=jnp.float32(self.lam))
+
+    # ------------------------------------------------------------ round trips
+    def to_dict(self) -> dict[str, Any]:
+        return {k: (list(v) if isinstance(v, tuple) else v) for k, v in dataclasses.asdict(self).items()}
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> "TrainConfig":
+        fields = {f.name: f for f in dataclasses.fields(cls)}
+        unknown = sorted(set(data) - set(fields))
+        if unknown:
+            raise ValueError(f"unknown config fields {unknown}")
+        return cls(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in data.items()})
+
+    def mismatches(self, other: "TrainConfig") -> list[str]:
+        """Fields (other than RESUMABLE_CHANGES) where `other` differs, as 'name: mine != other' strings."""
+        a, b = self.to_dict(), other.to_dict()
+        return [f"{k}: {a[k]!r} != {b[k]!r}" for k in a if k not in RESUMABLE_CHANGES and a[k] != b[k]]
+
+
+def with_preset(preset: str, **overrides: Any) -> TrainConfig:
+    """A config with `preset`'s defaults, then `overrides` (None values are ignored: "not given")."""
+    if preset not in PRESET_DEFAULTS:
+        raise ValueError(f"preset must be one of {sorted(PRESET_DEFAULTS)}; got {preset!r}")
+    values = dict(PRESET_DEFAULTS[preset], preset=preset)
+    values.update({k: v for k, v in overrides.items() if v is not None})
+    return TrainConfig(**values)

@@ -1,0 +1,109 @@
+"""Whole batched episodes for training and evaluation, each one `lax.scan` over env steps (traceable; jit them).
+
+Training episodes follow GA-DDPG's schedule (`ga_ddpg.md` §4.3); per iteration the whole batch is either
+- an **expert iteration**: the expert acts throughout, with DART perturbations at steps 6-12 (rows flagged `dart`);
+  every row carries the expert label and the `expert_episode` flag; or
+- a **policy iteration**: the expert acts for the first k ~ U{0..expert_init_max} steps of each env (not for bc),
+  then the learner's exploring policy does and the point-cloud trigger decides when to grasp. At DAgger steps
+  (window `dagger_steps`, probability `dagger_prob`) the row gets the expert's label for the visited state.
+
+Every row stores the expert's action for its state and the goal (the expert's grasp in the hand frame), as in
+GA-DDPG. The reward is sparse: 1 on an episode's last policy step if the lift succeeded, which is also the terminal
+step (a fall ends the episode with 0).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import jax
+import jax.numpy as jnp
+
+from gatac_jax.env.grasp import GraspEnv, State
+from gatac_jax.expert.policy import Expert
+from gatac_jax.expert.rollout import DartConfig, dart_action
+
+# (obs dict with points (B, N, 3), valid (B, N), remaining_steps (B,); key) -> actions (B, 6) in env units.
+ActFn = Callable[[dict[str, jax.Array], jax.Array], jax.Array]
+
+GA_DDPG_DART = DartConfig(enabled=True)
+
+
+def _obs_row(obs: dict[str, jax.Array], prefix: str = "") -> dict[str, jax.Array]:
+    return {prefix + "points": obs["points"].astype(jnp.float16), prefix + "valid": obs["valid"],
+            prefix + "remaining": obs["remaining_steps"]}
+
+
+def _last_policy_step(policy_step: jax.Array) -> jax.Array:
+    """(T, B) bool "this step executed an action" -> (T, B) bool "and it was the episode's last such step"."""
+    later = jnp.concatenate([policy_step[1:], jnp.zeros_like(policy_step[:1])])
+    return policy_step & ~later
+
+
+def training_episodes(env: GraspEnv, expert: Expert, act: ActFn, keys: jax.Array, object_ids: jax.Array,
+                      expert_iteration: jax.Array, *, expert_init_max: int, dagger_steps: tuple[int, int],
+                      dagger_prob: float, dart: DartConfig = GA_DDPG_DART) -> tuple[dict, jax.Array, dict]:
+    """One episode in each of B envs. keys (B, 2), object_ids (B,), expert_iteration () bool (traced).
+
+    Returns (rows, row_mask, stats): rows maps every `replay.transition_spec` field to (T * B, ...) arrays
+    (T = env.config.steps_per_episode, time-major), row_mask (T * B,) marks the real transitions (steps that
+    executed an action), stats holds per-env success (B,), fell (B,), steps (B,) and the counts of rows.
+    """
+    cfg = env.config
+    batch = keys.shape[0]
+    split = jax.vmap(lambda k: jax.random.split(k, 3))(keys)  # (B, 3, 2): reset, expert-init length, steps
+    state = jax.vmap(env.reset)(split[:, 0], object_ids)
+    grasp_ids = expert.ensure_grasps(state, jnp.full((batch,), -1, jnp.int32))
+    init_steps = jax.vmap(lambda k: jax.random.randint(k, (), 0, expert_init_max + 1))(split[:, 1])
+    init_steps = jnp.where(expert_iteration, cfg.steps_per_episode, init_steps)
+    step_keys = jax.random.split(split[0, 2], cfg.steps_per_episode)
+
+    def body(state: State, key):
+        k_act, k_dart, k_dagger = jax.random.split(key, 3)
+        expert_action, goal, at_grasp = jax.vmap(expert.act)(state, grasp_ids)
+        # The policy's forward pass is skipped outright in expert iterations (a batch-level cond).
+        policy_action = jax.lax.cond(expert_iteration, lambda: jnp.zeros((batch, 6)),
+                                     lambda: act(state.obs, k_act))
+        step = state.info["step"]
+        expert_acts = step < init_steps
+        dart_executed, perturbed = jax.vmap(lambda k, s, a: dart_action(k, s, a, dart))(
+            jax.random.split(k_dart, batch), step, expert_action)
+        perturbed = perturbed & expert_iteration
+        action = jnp.where(expert_acts[:, None], jnp.where(perturbed[:, None], dart_executed, expert_action),
+                           policy_action)
+        next_state = jax.vmap(env.step)(state, action, expert_acts & at_grasp & ~perturbed, ~expert_acts)
+        in_window = (step >= dagger_steps[0]) & (step < dagger_steps[1])
+        dagger = ~expert_acts & in_window & (jax.random.uniform(k_dagger, (batch,)) < dagger_prob)
+        row = {**_obs_row(state.obs), **_obs_row(next_state.obs, "next_"), "action": action,
+               "expert_action": expert_action, "goal": goal,
+               "expert": expert_iteration | dagger, "expert_episode": jnp.broadcast_to(expert_iteration, (batch,)),
+               "dart": perturbed & next_state.info["policy_step"], "policy_step": next_state.info["policy_step"]}
+        return next_state, row
+
+    state, rows = jax.lax.scan(body, state, step_keys)
+    success = state.info["success"]
+    mask = rows.pop("policy_step")
+    terminal = _last_policy_step(mask)
+    rows.update(terminal=terminal.astype(jnp.float32), reward=(terminal & success[None]).astype(jnp.float32),
+                success=jnp.broadcast_to(success[None], terminal.shape))
+    rows = jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), rows)
+    stats = {"success": success, "fell": state.info["fell"], "steps": state.info["step"],
+             "reset_ok": state.info["reset_ok"], "rows": jnp.sum(mask), "dart_rows": jnp.sum(rows["dart"]),
+             "labelled_rows": jnp.sum(rows["expert"] & mask.reshape(-1))}
+    return rows, mask.reshape(-1), stats
+
+
+def policy_episodes(env: GraspEnv, act: ActFn, keys: jax.Array, object_ids: jax.Array) -> dict[str, jax.Array]:
+    """Evaluation: the policy acts from the first step, the point-cloud trigger decides when to grasp.
+
+    Returns per env success (B,), fell (B,), steps (B,) policy steps taken and reset_ok (B,).
+    """
+    state = jax.vmap(env.reset)(keys, object_ids)
+    step_keys = jax.random.split(jax.random.fold_in(keys[0], 1), env.config.steps_per_episode)
+
+    def body(state: State, key):
+        return jax.vmap(env.step)(state, act(state.obs, key)), None
+
+    state, _ = jax.lax.scan(body, state, step_keys)
+    return {"success": state.info["success"], "fell": state.info["fell"], "steps": state.info["step"],
+            "reset_ok": state.info["reset_ok"]}

@@ -1,0 +1,174 @@
+"""The compiled training iteration and the policy evaluation, built once per TrainConfig.
+
+`Trainer.iteration(carry, hyper) -> (carry, metrics)` is one jitted program: draw the iteration's kind (expert with
+probability `expert_ratio`, forced during warm-up), roll out one episode in each of `num_envs` envs
+(`episodes.training_episodes`), write the transitions to the expert or the online buffer, then run
+`updates_per_iteration` updates (`lax.scan` over `agent.update` on GA-DDPG's half-and-half batches). Nothing
+returns to the host inside an iteration; the host loop (`train.py`) only logs, checkpoints and evaluates.
+
+`Carry` holds everything a run needs to continue exactly: agent parameters, optimiser states and targets, both
+replay buffers, the PRNG key and the iteration count.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from gatac_jax.env.grasp import GraspEnv
+from gatac_jax.expert.policy import Expert
+from gatac_jax.learn import agent, losses, replay
+from gatac_jax.learn.losses import Hyper
+from gatac_jax.learn.networks import ACTION_SCALE
+from gatac_jax.training import episodes
+from gatac_jax.training.config import TrainConfig
+
+log = logging.getLogger(__name__)
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Carry:
+    agent: agent.TrainState
+    expert_buffer: replay.Replay
+    online_buffer: replay.Replay
+    key: jax.Array  # raw uint32 (2,) PRNG key
+    iteration: jax.Array  # () int32: iterations completed
+
+
+def make_act(config: TrainConfig, actor_params: Any, deterministic: bool) -> episodes.ActFn:
+    """The acting policy: tanh(mean) when deterministic (evaluation); else a sample from pi (tac), tanh(mean)
+    plus clipped Gaussian noise (ddpg), or tanh(mean) (bc: its exploration is the expert's DART and DAgger)."""
+    agent_config = config.agent_config()
+
+    def act(obs, key):
+        mean, log_std, goal = agent_config.actor.apply(actor_params, obs["points"], obs["valid"],
+                                                       obs["remaining_steps"])
+        if deterministic or config.algo == "bc":
+            return losses.squash(mean)
+        if config.algo == "tac":
+            return losses.sample_action((mean, log_std, goal), key)[1]
+        scale = jnp.asarray(ACTION_SCALE)
+        noise = jnp.clip(jax.random.normal(key, mean.shape) * config.explore_noise, -config.explore_noise_clip,
+                         config.explore_noise_clip)
+        return losses.squash(mean) + noise * scale
+
+    return act
+
+
+def init_carry(config: TrainConfig) -> Carry:
+    """A fresh carry: initial parameters (targets as copies), empty buffers, the run's PRNG key, iteration 0."""
+    key, k_agent = jax.random.split(jax.random.PRNGKey(config.seed))
+    n = config.env_config().num_points
+    carry = Carry(agent=agent.init(k_agent, config.agent_config(), n),
+                  expert_buffer=replay.init(config.replay_capacity, n),
+                  online_buffer=replay.init(config.replay_capacity, n),
+                  key=key, iteration=jnp.zeros((), jnp.int32))
+    # Targets start as the very arrays of the online parameters; the iteration donates its carry, and XLA
+    # refuses to donate one buffer twice, so every leaf gets its own.
+    return jax.tree.map(lambda x: jnp.array(x, copy=True), carry)
+
+
+class PolicyEvaluator:
+    """Deterministic-policy episodes (tanh of the mean, the point-cloud trigger) on a set of objects, in batches of
+    `config.num_envs`, one compiled program for every batch."""
+
+    def __init__(self, config: TrainConfig, objects):
+        self.config = config
+        self.env = GraspEnv(tuple(objects), config.env_config())
+        self._run = jax.jit(self._batch)
+
+    def _batch(self, actor_params, keys: jax.Array, object_ids: jax.Array) -> dict[str, jax.Array]:
+        act = make_act(self.config, actor_params, deterministic=True)
+        return episodes.policy_episodes(self.env, act, keys, object_ids)
+
+    @property
+    def names(self) -> list[str]:
+        return [o.name for o in self.env.objects]
+
+    def run(self, actor_params, episodes_per_object: int, seed: int) -> dict[str, np.ndarray]:
+        """Episodes round-robin over the objects. Returns success (K,) rate and episodes (K,) per object."""
+        k = self.env.num_objects
+        total = k * episodes_per_object
+        batch = self.config.num_envs
+        successes, counts = np.zeros(k), np.zeros(k, int)
+        for start in range(0, total, batch):
+            ids = np.arange(start, start + batch) % k
+            n = min(batch, total - start)  # the last batch keeps its shape; extra envs are not counted
+            keys = jax.random.split(jax.random.fold_in(jax.random.PRNGKey(seed), start), batch)
+            out = self._run(actor_params, keys, jnp.asarray(ids, jnp.int32))
+            np.add.at(successes, ids[:n], np.asarray(out["success"])[:n])
+            np.add.at(counts, ids[:n], 1)
+        return {"success": successes / np.maximum(counts, 1), "episodes": counts}
+
+
+class Trainer:
+    """Holds the env, the expert and the agent configuration of one TrainConfig; `iteration` is jitted."""
+
+    def __init__(self, config: TrainConfig, library, eval_objects=None):
+        """library: `objects.library.ObjectLibrary` (objects + grasp sets) to train on; eval_objects: ObjectSpecs
+        for `evaluator` (default: the training objects)."""
+        self.config = config
+        self.agent_config = config.agent_config()
+        self.env = GraspEnv(library.objects, config.env_config())
+        self.expert = Expert(self.env, library.grasp_poses, library.grasp_valid)
+        self.evaluator = PolicyEvaluator(config, library.objects if eval_objects is None else eval_objects)
+        self.iteration = jax.jit(self._iteration, donate_argnums=0)
+
+    def init(self) -> Carry:
+        return init_carry(self.config)
+    # ---------------------------------------------------------- iteration
+    def _iteration(self, carry: Carry, hyper: Hyper) -> tuple[Carry, dict[str, jax.Array]]:
+        cfg = self.config
+        key, k_kind, k_objects, k_episodes, k_updates = jax.random.split(carry.key, 5)
+        warmup = carry.iteration < cfg.warmup_iterations
+        expert_iteration = warmup | (jax.random.uniform(k_kind) < cfg.expert_ratio)
+        object_ids = jax.random.randint(k_objects, (cfg.num_envs,), 0, self.env.num_objects)
+        act = make_act(cfg, carry.agent.actor_params, deterministic=False)
+        rows, mask, stats = episodes.training_episodes(
+            self.env, self.expert, act, jax.random.split(k_episodes, cfg.num_envs), object_ids, expert_iteration,
+            expert_init_max=0 if cfg.algo == "bc" else cfg.expert_init_max, dagger_steps=cfg.dagger_steps,
+            dagger_prob=cfg.dagger_prob)
+        if cfg.algo == "bc":  # GA-DDPG's BC keeps only successful expert episodes
+            mask = mask & (~expert_iteration | rows["success"])
+
+        expert_buffer, online_buffer = jax.lax.cond(
+            expert_iteration,
+            lambda: (replay.add(carry.expert_buffer, rows, mask), carry.online_buffer),
+            lambda: (carry.expert_buffer, replay.add(carry.online_buffer, rows, mask)))
+
+        def learn(train_state):
+            def one(train_state, key):
+                k_sample, k_update = jax.random.split(key)
+                batch = replay.sample_mixture(expert_buffer, online_buffer, k_sample, cfg.batch_size)
+                return agent.update(self.agent_config, train_state, batch, k_update, hyper)
+
+            train_state, metrics = jax.lax.scan(one, train_state,
+                                                jax.random.split(k_updates, cfg.updates_per_iteration))
+            return train_state, jax.tree.map(jnp.mean, metrics)
+
+        update_shapes = jax.eval_shape(learn, carry.agent)[1]
+        train_state, update_metrics = jax.lax.cond(
+            warmup, lambda s: (s, jax.tree.map(lambda x: jnp.zeros(x.shape, x.dtype), update_shapes)), learn,
+            carry.agent)
+
+        metrics = {
+            "expert_iteration": expert_iteration.astype(jnp.float32),
+            "success": jnp.mean(stats["success"].astype(jnp.float32)),
+            "fell": jnp.mean(stats["fell"].astype(jnp.float32)),
+            "episode_steps": jnp.mean(stats["steps"].astype(jnp.float32)),
+            "transitions": stats["rows"].astype(jnp.float32),
+            "dart_rows": stats["dart_rows"].astype(jnp.float32),
+            "labelled_rows": stats["labelled_rows"].astype(jnp.float32),
+            "expert_buffer": expert_buffer.size.astype(jnp.float32),
+            "online_buffer": online_buffer.size.astype(jnp.float32),
+            "updates_done": train_state.step.astype(jnp.float32),
+            **{"loss/" + k: v for k, v in update_metrics.items()},
+        }
+        carry = Carry(train_state, expert_buffer, online_buffer, key, carry.iteration + 1)
+        return carry, metrics

@@ -1,0 +1,34 @@
+"""TrainConfig: presets, derived counts, the checkpoint round trip and the resume comparison (no compilation)."""
+
+import jax.numpy as jnp
+import pytest
+
+from gatac_jax.training.config import TrainConfig, with_preset
+from gatac_jax.training.episodes import _last_policy_step
+
+
+def test_presets_and_derived_counts():
+    cpu, paper = with_preset("cpu"), with_preset("paper", num_envs=7)
+    assert (cpu.num_envs, cpu.camera, cpu.preset) == (32, "56x56", "cpu")
+    assert (paper.num_envs, paper.camera, paper.batch_size, paper.preset) == (7, "112x112", 256, "paper")
+    assert paper.updates_per_iteration == 20  # GA-DDPG: 20 updates per 7 episodes
+    assert cpu.iterations == cpu.warmup_iterations + -(-cpu.updates // cpu.updates_per_iteration)
+    with pytest.raises(ValueError, match="preset"):
+        with_preset("tpu")
+
+
+def test_round_trip_and_mismatches():
+    config = with_preset("cpu", q=1.2, dagger_steps=(5, 9))
+    assert TrainConfig.from_dict(config.to_dict()) == config
+    assert config.mismatches(with_preset("cpu", q=1.2, dagger_steps=(5, 9), updates=10, eval_every=3)) == []
+    assert config.mismatches(with_preset("cpu", q=2.0, dagger_steps=(5, 9), seed=4)) == [
+        "q: 1.2 != 2.0", "seed: 0 != 4"]
+    with pytest.raises(ValueError, match="unknown config fields"):
+        TrainConfig.from_dict({**config.to_dict(), "gamma": 0.9})
+
+
+def test_the_terminal_row_is_the_last_step_that_executed_an_action():
+    # (T=5, B=3): env 0 acts for 3 steps, env 1 for all 5, env 2 never (a fall at reset would look like this).
+    policy_step = jnp.array([[1, 1, 0], [1, 1, 0], [1, 1, 0], [0, 1, 0], [0, 1, 0]], bool)
+    last = _last_policy_step(policy_step)
+    assert last.astype(int).tolist() == [[0, 0, 0], [0, 0, 0], [1, 0, 0], [0, 0, 0], [0, 1, 0]]

@@ -1,0 +1,123 @@
+"""Training end to end on a tiny configuration: the CLI trains, checkpoints, resumes exactly, refuses a changed
+config; evaluate loads what train wrote. Every run here shares one compiled iteration (the persistent cache)."""
+
+import csv
+import json
+
+import jax
+import numpy as np
+import pytest
+
+from gatac_jax import evaluate, train
+from gatac_jax.training import checkpoint
+from gatac_jax.training.config import TrainConfig
+from gatac_jax.training.trainer import init_carry
+
+# 3 training shapes (the 4th has no grasp), 4 envs, an 8x8 camera, 6 policy steps: one iteration is ~1 s.
+TINY = ["--objects", "train", "--object-count", "4", "--num-envs", "4", "--camera", "8x8", "--horizon", "6",
+        "--batch-size", "16", "--updates-per-episode", "1", "--replay-capacity", "300", "--eval-every", "2",
+        "--eval-episodes", "9", "--checkpoint-every", "2", "--no-progress"]
+UPDATES_SHORT, UPDATES_LONG = 8, 16  # 4 updates per iteration after 1 warm-up iteration: 3 and 5 iterations
+
+
+def rows(run_dir):
+    with (run_dir / "metrics.csv").open() as f:
+        return list(csv.DictReader(f))
+
+
+def comparable(row):
+    """A metrics row without wall-clock and evaluation columns (a run also evaluates at its last iteration, so the
+    interrupted run has one evaluation more, at the iteration where it stopped)."""
+    return {k: v for k, v in row.items() if not k.startswith(("time/", "eval/"))}
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    """`interrupted`: a short run, then --resume to the long length; `straight`: the long run in one go."""
+    base = tmp_path_factory.mktemp("runs")
+    interrupted, straight = base / "interrupted", base / "straight"
+    assert train.main(TINY + ["--updates", str(UPDATES_SHORT), "--out", str(interrupted)]) == 0
+    short_rows = rows(interrupted)
+    assert train.main(TINY + ["--updates", str(UPDATES_LONG), "--out", str(interrupted), "--resume"]) == 0
+    assert train.main(TINY + ["--updates", str(UPDATES_LONG), "--out", str(straight)]) == 0
+    return {"interrupted": interrupted, "straight": straight, "short_rows": short_rows}
+
+
+def test_a_run_writes_metrics_checkpoints_curve_and_events(runs):
+    run = runs["straight"]
+    table = rows(run)
+    assert [int(r["iteration"]) for r in table] == [1, 2, 3, 4, 5]
+    assert float(table[0]["expert_iteration"]) == 1.0  # the warm-up iteration is an expert one, without updates
+    assert float(table[0]["updates_done"]) == 0 and float(table[-1]["updates_done"]) == UPDATES_LONG
+    assert all(float(r["transitions"]) > 0 for r in table)
+    assert table[1]["eval/success"] != "" and table[0]["eval/success"] == ""  # --eval-every 2 (and at the end)
+    assert checkpoint.latest_step(run) == 5
+    assert (run / "learning_curve.png").stat().st_size > 1000
+    assert any((run / "tensorboard").iterdir())
+    assert TrainConfig.from_dict(json.loads((run / "config.json").read_text())).num_envs == 4
+
+
+def test_training_changes_the_parameters_and_fills_both_buffers(runs):
+    config, _, step = checkpoint.load_config(runs["straight"])
+    fresh = init_carry(config)
+    trained = checkpoint.restore_carry(runs["straight"], fresh, step)
+    changed = jax.tree.map(lambda a, b: bool(np.any(np.asarray(a) != np.asarray(b))),
+                           fresh.agent.actor_params, trained.agent.actor_params)
+    # Every actor parameter moved, except the goal head's: its loss counts successful episodes only, and this tiny
+    # setting (6 policy steps) has none, so only AdamW's weight decay (~1e-9 relative per update) touches it.
+    del changed["params"]["goal"]
+    assert all(jax.tree.leaves(changed)) and len(jax.tree.leaves(changed)) > 10
+    assert int(trained.agent.step) == UPDATES_LONG and int(trained.iteration) == 5
+    table = rows(runs["straight"])
+    expert_rows = sum(float(r["transitions"]) for r in table if float(r["expert_iteration"]) == 1.0)
+    assert int(trained.expert_buffer.size) == min(300, expert_rows)
+    assert int(trained.expert_buffer.size) + int(trained.online_buffer.size) > 0
+
+
+def test_resume_continues_exactly_like_an_uninterrupted_run(runs):
+    resumed, straight = rows(runs["interrupted"]), rows(runs["straight"])
+    assert len(resumed) == len(straight) == 5
+    assert [comparable(r) for r in resumed] == [comparable(r) for r in straight]
+    for i in (1, 3, 4):  # iterations 2, 4 (--eval-every 2) and 5 (the end) evaluate in both
+        assert resumed[i]["eval/success"] == straight[i]["eval/success"] != ""
+    # Same seed twice gives the same metrics (the first three rows were written by separate runs).
+    assert [comparable(r) for r in runs["short_rows"]] == [comparable(r) for r in straight[:3]]
+
+
+def test_resume_refuses_a_changed_config_and_a_fresh_run_refuses_an_existing_folder(runs, capsys):
+    run = str(runs["straight"])
+    assert train.main(TINY + ["--updates", str(UPDATES_LONG), "--out", run, "--resume", "--q", "1.2"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: --resume") and "q: 1.5 != 1.2" in err
+    assert train.main(TINY + ["--updates", str(UPDATES_LONG), "--out", run]) == 2
+    assert "--resume" in capsys.readouterr().err
+
+
+def test_resume_without_a_checkpoint_is_an_error(tmp_path, capsys):
+    assert train.main(TINY + ["--out", str(tmp_path / "none"), "--resume"]) == 2
+    assert "no checkpoint" in capsys.readouterr().err
+
+
+def test_evaluate_loads_a_checkpoint_and_prints_the_table(runs, tmp_path, capsys):
+    out_json, out_csv = tmp_path / "eval.json", tmp_path / "eval.csv"
+    code = evaluate.main(["--checkpoint", str(runs["straight"]), str(runs["interrupted"]), "--episodes", "1",
+                          "--seeds", "2", "--json", str(out_json), "--csv", str(out_csv)])
+    assert code == 0
+    printed = capsys.readouterr().out
+    assert "| object | straight | interrupted |" in printed and "003_cracker_box_proxy" in printed
+    result = json.loads(out_json.read_text())["checkpoints"]
+    assert set(result) == {"straight", "interrupted"}
+    for one in result.values():
+        assert len(one["objects"]) == 9
+        assert all(0.0 <= o["success"] <= 1.0 and o["std"] >= 0.0 and o["episodes"] == 2
+                   for o in one["objects"].values())
+    # Identical parameters (the resumed run equals the straight one) give identical evaluations.
+    assert result["straight"]["objects"] == result["interrupted"]["objects"]
+    with out_csv.open() as f:
+        table = list(csv.reader(f))
+    assert table[0][:3] == ["object", "straight success", "straight std"] and len(table) == 11
+
+
+def test_evaluate_rejects_a_folder_without_checkpoints(tmp_path, capsys):
+    assert evaluate.main(["--checkpoint", str(tmp_path)]) == 2
+    assert "no checkpoint" in capsys.readouterr().err
