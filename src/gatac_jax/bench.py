@@ -125,11 +125,21 @@ def bench_update(preset: str, batch: int, algo: str, steps: int, num_points: int
     def one(state, rows, key):
         return agent.update(config, state, rows, key, hyper)
 
-    # The batch is an argument, not a closed-over constant: XLA would otherwise fold work on it at compile time
-    # (an earlier version did, and timed updates ~3x faster than training runs them).
+    def fresh(rows, key):
+        """This update's batch: the clouds jittered by 1 mm. Training samples a new batch every update; with one
+        fixed batch XLA hoists the point grouping (FPS, ball query: it depends on the points only) out of the
+        scan, and an earlier version of this benchmark timed updates ~3x faster than training ran them."""
+        k1, k2 = jax.random.split(key)
+        return dict(rows, points=rows["points"] + 1e-3 * jax.random.normal(k1, rows["points"].shape),
+                    next_points=rows["next_points"] + 1e-3 * jax.random.normal(k2, rows["points"].shape))
+
     @jax.jit
     def run(state, rows, key):
-        state, metrics = jax.lax.scan(lambda s, k: one(s, rows, k), state, jax.random.split(key, steps))
+        def body(s, k):
+            k_rows, k_update = jax.random.split(k)
+            return one(s, fresh(rows, k_rows), k_update)
+
+        state, metrics = jax.lax.scan(body, state, jax.random.split(key, steps))
         return state, metrics["critic_loss"][-1]
 
     t0 = time.perf_counter()
