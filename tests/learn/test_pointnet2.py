@@ -61,3 +61,16 @@ def test_presets_give_their_feature_sizes(batch):
         feats = jnp.zeros(xyz.shape[:-1] + (0,))
         out = jax.eval_shape(lambda: model.init_with_output(jax.random.PRNGKey(0), xyz, feats, valid)[0])
         assert out.shape == (2, size)
+
+
+def test_precomputed_groups_give_the_same_encoding(batch):
+    model = PointNet2(TINY)
+    xyz, valid = batch["points"][:4], batch["valid"][:4]
+    feats = jnp.ones(xyz.shape[:-1] + (2,))
+    params = model.init(jax.random.PRNGKey(0), xyz, feats, valid)
+    groups = pointnet2.group_indices(TINY, xyz, valid)
+    assert groups.balls1.shape == (4, TINY.sa1.num_centres, TINY.sa1.num_samples)
+    np.testing.assert_array_equal(model.apply(params, xyz, feats, valid, groups), model.apply(params, xyz, feats, valid))
+    # Groups of other clouds change the encoding: they are really used.
+    other = pointnet2.group_indices(TINY, xyz[::-1], valid[::-1])
+    assert not np.allclose(model.apply(params, xyz, feats, valid, other), model.apply(params, xyz, feats, valid))

@@ -17,7 +17,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from gatac_jax.learn import losses
+from gatac_jax.learn import losses, pointnet2
 from gatac_jax.learn.losses import Hyper, LossConfig
 from gatac_jax.learn.networks import Actor, Critic
 from gatac_jax.learn.pointnet2 import PRESETS
@@ -112,6 +112,10 @@ def update(config: AgentConfig, state: TrainState, batch: dict[str, jax.Array], 
     """One gradient update of actor and critic from the same parameter values and the same random draws."""
     k_critic, k_actor = jax.random.split(key)
     actor_apply, critic_apply = config.actor.apply, config.critic.apply
+    # The five encoder passes below see two sets of clouds (s and s'); group each set once (most of the CPU cost).
+    encoder = PRESETS[config.preset]
+    batch = dict(batch, groups=pointnet2.group_indices(encoder, batch["points"], batch["valid"]),
+                 next_groups=pointnet2.group_indices(encoder, batch["next_points"], batch["next_valid"]))
     step = state.step + 1
     apply_rl = ((step % config.loss.policy_delay) == 0).astype(jnp.float32)
 

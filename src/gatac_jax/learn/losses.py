@@ -85,6 +85,11 @@ def _obs(batch, prefix=""):
     return batch[prefix + "points"], batch[prefix + "valid"], batch[prefix + "remaining"]
 
 
+def _groups(batch, prefix=""):
+    """The clouds' precomputed PointNet++ grouping if the update supplied it (`agent.update` does), else None."""
+    return batch.get(prefix + "groups")
+
+
 def with_online_encoder(target_params: Any, online_params: Any) -> Any:
     """Target heads on the online encoder: GA-DDPG keeps no target copies of the PointNets (`ga_ddpg.md` §5.3)."""
     params = dict(target_params["params"])
@@ -102,7 +107,8 @@ def sample_action(actor_out, key):
 def critic_loss(critic_params, critic_target, actor_params, actor_target, batch, key, hyper: Hyper,
                 config: LossConfig, actor_apply, critic_apply):
     """Returns (loss, metrics). Gradients flow into `critic_params` only."""
-    q1, q2, goal_pred = critic_apply(critic_params, *_obs(batch), batch["action"])
+    groups, next_groups = _groups(batch), _groups(batch, "next_")
+    q1, q2, goal_pred = critic_apply(critic_params, *_obs(batch), batch["action"], groups=groups)
     aux = point_matching(goal_control_points(goal_pred), goal_control_points(batch["goal"]), batch["success"])
     metrics = {"critic_aux": aux, "q1": jnp.mean(q1)}
     if config.algo == "bc":
@@ -111,17 +117,17 @@ def critic_loss(critic_params, critic_target, actor_params, actor_target, batch,
     next_obs = _obs(batch, "next_")
     target = with_online_encoder(critic_target, critic_params)
     if config.algo == "ddpg":
-        mean, _, _ = actor_apply(with_online_encoder(actor_target, actor_params), *next_obs)
+        mean, _, _ = actor_apply(with_online_encoder(actor_target, actor_params), *next_obs, groups=next_groups)
         scale = jnp.asarray(ACTION_SCALE)
         noise = jnp.clip(jax.random.normal(key, mean.shape) * config.target_noise, -config.target_noise_clip,
                          config.target_noise_clip) * scale
         next_action = squash(mean) + noise
-        tq1, tq2, _ = critic_apply(target, *next_obs, next_action)
+        tq1, tq2, _ = critic_apply(target, *next_obs, next_action, groups=next_groups)
         next_value = jnp.minimum(tq1, tq2)
     else:
-        out = actor_apply(actor_params, *next_obs)
+        out = actor_apply(actor_params, *next_obs, groups=next_groups)
         z, next_action = sample_action(out, key)
-        tq1, tq2, _ = critic_apply(target, *next_obs, next_action)
+        tq1, tq2, _ = critic_apply(target, *next_obs, next_action, groups=next_groups)
         lnq = tsallis.lnq_per_dimension(z, out[0], out[1], hyper.q)
         next_value = jnp.minimum(tq1, tq2) - hyper.alpha * lnq
         metrics["next_lnq"] = jnp.mean(lnq)
@@ -136,7 +142,8 @@ def actor_loss(actor_params, critic_params, batch, key, hyper: Hyper, apply_rl: 
                actor_apply, critic_apply):
     """Returns (loss, metrics). Gradients flow into `actor_params` only; `apply_rl` () gates the delayed RL term."""
     obs = _obs(batch)
-    out = actor_apply(actor_params, *obs)
+    groups = _groups(batch)
+    out = actor_apply(actor_params, *obs, groups=groups)
     mean, log_std, goal_pred = out
     bc = point_matching(action_control_points(squash(mean)), action_control_points(batch["expert_action"]),
                         batch["expert"])
@@ -147,11 +154,11 @@ def actor_loss(actor_params, critic_params, batch, key, hyper: Hyper, apply_rl: 
 
     rl_mask = ~(batch["expert_episode"] & batch["success"])
     if config.algo == "ddpg":
-        q1, q2, _ = critic_apply(critic_params, *obs, squash(mean))
+        q1, q2, _ = critic_apply(critic_params, *obs, squash(mean), groups=groups)
         rl = masked_mean(-jnp.minimum(q1, q2), rl_mask)
     else:
         z, action = sample_action(out, key)
-        q1, q2, _ = critic_apply(critic_params, *obs, action)
+        q1, q2, _ = critic_apply(critic_params, *obs, action, groups=groups)
         lnq = tsallis.lnq_per_dimension(z, mean, log_std, hyper.q)
         rl = masked_mean(hyper.alpha * lnq - jnp.minimum(q1, q2), rl_mask)
         metrics["lnq"] = jnp.mean(lnq)

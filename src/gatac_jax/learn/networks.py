@@ -1,7 +1,8 @@
 """Actor and critic networks (GA-DDPG `ga_ddpg.md` §6, with TAC's tanh-Gaussian policy `tac.md` §2.1).
 
 Both take the observation as target points in the hand frame, xyz (B, N, 3) m with a validity mask (B, N), plus
-the remaining-steps scalar (B,). They have separate PointNet++ encoders.
+the remaining-steps scalar (B,), and optionally the clouds' precomputed `pointnet2.Groups`. They have separate
+PointNet++ encoders (of the same configuration, so one grouping serves both).
 """
 
 from __future__ import annotations
@@ -12,7 +13,7 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
-from gatac_jax.learn.pointnet2 import PointNet2, PointNetConfig
+from gatac_jax.learn.pointnet2 import Groups, PointNet2, PointNetConfig
 
 ACTION_DIM = 6
 GOAL_DIM = 7  # [qw, qx, qy, qz, tx, ty, tz]
@@ -45,8 +46,8 @@ class Actor(nn.Module):
     hidden: tuple[int, ...] = (256, 256)
 
     @nn.compact
-    def __call__(self, xyz, valid, remaining):
-        feat = PointNet2(self.encoder, name="encoder")(xyz, jnp.zeros(xyz.shape[:-1] + (0,)), valid)
+    def __call__(self, xyz, valid, remaining, groups: Groups | None = None):
+        feat = PointNet2(self.encoder, name="encoder")(xyz, jnp.zeros(xyz.shape[:-1] + (0,)), valid, groups)
         h = _mlp(jnp.concatenate([feat, remaining[:, None]], axis=-1), self.hidden, "trunk")
         mean = nn.Dense(ACTION_DIM, kernel_init=_xavier, name="mean")(h)
         t = jnp.tanh(nn.Dense(ACTION_DIM, kernel_init=_xavier, name="log_std")(h))
@@ -63,9 +64,9 @@ class Critic(nn.Module):
     hidden: tuple[int, ...] = (256, 256)
 
     @nn.compact
-    def __call__(self, xyz, valid, remaining, action):
+    def __call__(self, xyz, valid, remaining, action, groups: Groups | None = None):
         action_channels = jnp.broadcast_to(action[:, None, :], xyz.shape[:-1] + (ACTION_DIM,))
-        feat = PointNet2(self.encoder, name="encoder")(xyz, action_channels, valid)
+        feat = PointNet2(self.encoder, name="encoder")(xyz, action_channels, valid, groups)
         x = jnp.concatenate([feat, remaining[:, None]], axis=-1)
         q1 = nn.Dense(1, kernel_init=_xavier, name="q1_out")(_mlp(x, self.hidden, "q1_"))[:, 0]
         q2 = nn.Dense(1, kernel_init=_xavier, name="q2_out")(_mlp(x, self.hidden, "q2_"))[:, 0]

@@ -13,6 +13,7 @@ its coordinates cannot change the output.
 from __future__ import annotations
 
 import dataclasses
+from typing import NamedTuple
 
 import flax.linen as nn
 import jax
@@ -118,30 +119,72 @@ class SharedMLP(nn.Module):
         return x
 
 
+class Groups(NamedTuple):
+    """The index part of both SA layers, for a batch of B clouds. It depends on the points alone, so one
+    computation serves every encoder pass over the same clouds (`group_indices`).
+
+    centres1 (B, M1) indices into the N points; balls1 (B, M1, K1) indices into the N points; ok1 (B, M1, K1)
+    False for an empty ball; centres2 (B, M2) indices into the M1 centres; balls2 (B, M2, K2) and ok2 likewise.
+    """
+
+    centres1: jax.Array
+    balls1: jax.Array
+    ok1: jax.Array
+    centres2: jax.Array
+    balls2: jax.Array
+    ok2: jax.Array
+
+
+def _layer_indices(layer: SetAbstraction, xyz: jax.Array, valid: jax.Array):
+    """One cloud, one layer: (centre indices (M,), ball indices (M, K), ball ok (M, K))."""
+    centres = farthest_point_sample(xyz, valid, layer.num_centres)
+    balls, ok = ball_query(xyz, valid, xyz[centres], layer.radius, layer.num_samples)
+    return centres, balls, ok
+
+
+def group_indices(config: PointNetConfig, xyz: jax.Array, valid: jax.Array) -> Groups:
+    """FPS and ball queries of both SA layers for clouds xyz (B, N, 3) with valid (B, N).
+
+    This is most of an encoder pass's cost on a CPU (85 of ~100 ms at B = 128, cpu preset), and an update runs the
+    encoders five times over two sets of clouds (s and s'): the update computes it twice and passes it in."""
+
+    def one(xyz, valid):
+        c1, b1, ok1 = _layer_indices(config.sa1, xyz, valid)
+        c2, b2, ok2 = _layer_indices(config.sa2, xyz[c1], valid[c1])
+        return Groups(c1, b1, ok1, c2, b2, ok2)
+
+    return jax.lax.stop_gradient(jax.vmap(one)(xyz, valid))
+
+
+def _take(values: jax.Array, idx: jax.Array) -> jax.Array:
+    """Per-cloud gather: values (B, N, ...) at idx (B, ...) -> (B, ..., ...)."""
+    return jax.vmap(lambda v, i: v[i])(values, idx)
+
+
 class PointNet2(nn.Module):
-    """Encodes a batch of clouds: xyz (B, N, 3) m, features (B, N, C), valid (B, N) -> (B, feature_size)."""
+    """Encodes a batch of clouds: xyz (B, N, 3) m, features (B, N, C), valid (B, N) -> (B, feature_size).
+
+    `groups` (from `group_indices` on the same xyz and valid) skips recomputing the grouping."""
 
     config: PointNetConfig
 
     @nn.compact
-    def __call__(self, xyz, features, valid):
+    def __call__(self, xyz, features, valid, groups: Groups | None = None):
         cfg = self.config
+        g = group_indices(cfg, xyz, valid) if groups is None else groups
         feats = jnp.concatenate([xyz, features], axis=-1)  # absolute xyz is a feature too, as in GA-DDPG
 
-        def group(layer, xyz, feats, valid):
-            def one(xyz, feats, valid):
-                centres_idx = farthest_point_sample(xyz, valid, layer.num_centres)
-                centres = xyz[centres_idx]
-                idx, ok = ball_query(xyz, valid, centres, layer.radius, layer.num_samples)
-                grouped = jnp.concatenate([xyz[idx] - centres[:, None, :], feats[idx]], axis=-1)
-                return centres, grouped, ok, valid[centres_idx]
+        def grouped(points, point_feats, centres, balls):
+            centre_xyz = _take(points, centres)  # (B, M, 3)
+            rel = _take(points, balls) - centre_xyz[:, :, None, :]  # (B, M, K, 3)
+            return centre_xyz, jnp.concatenate([rel, _take(point_feats, balls)], axis=-1)
 
-            return jax.vmap(one)(xyz, feats, valid)
-
-        c1, g1, ok1, v1 = group(cfg.sa1, xyz, feats, valid)
-        f1 = masked_max(SharedMLP(cfg.sa1.widths, name="sa1")(g1), ok1, axis=2)  # (B, M1, C1)
-        c2, g2, ok2, v2 = group(cfg.sa2, c1, f1, v1)
-        f2 = masked_max(SharedMLP(cfg.sa2.widths, name="sa2")(g2), ok2, axis=2)  # (B, M2, C2)
+        c1, g1 = grouped(xyz, feats, g.centres1, g.balls1)
+        f1 = masked_max(SharedMLP(cfg.sa1.widths, name="sa1")(g1), g.ok1, axis=2)  # (B, M1, C1)
+        v1 = _take(valid, g.centres1)
+        c2, g2 = grouped(c1, f1, g.centres2, g.balls2)
+        f2 = masked_max(SharedMLP(cfg.sa2.widths, name="sa2")(g2), g.ok2, axis=2)  # (B, M2, C2)
+        v2 = _take(v1, g.centres2)
         g3 = SharedMLP(cfg.global_widths, name="sa3")(jnp.concatenate([c2, f2], axis=-1))
         h = masked_max(g3, v2, axis=1)  # (B, C3)
         for i, w in enumerate(cfg.fc_widths):
