@@ -19,7 +19,6 @@ import time
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 from gatac_jax.jax_setup import enable_compilation_cache
 from gatac_jax.sim.camera import parse_camera

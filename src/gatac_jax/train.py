@@ -32,7 +32,7 @@ def parse_args(argv: list[str]) -> tuple[argparse.Namespace, TrainConfig]:
     cpu = PRESET_DEFAULTS["cpu"]
     p = argparse.ArgumentParser(prog="python -m gatac_jax.train", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--algo", choices=ALGOS, default=d.algo, help=f"bc, ddpg (GA-DDPG) or tac (GA-TAC; default)")
+    p.add_argument("--algo", choices=ALGOS, default=d.algo, help="bc, ddpg (GA-DDPG) or tac (GA-TAC; default)")
     p.add_argument("--q", type=float, default=d.q, help=f"Tsallis entropic index, tac only (default {d.q})")
     p.add_argument("--alpha", type=float, default=d.alpha, help=f"entropy weight, tac only (default {d.alpha})")
     p.add_argument("--lam", type=float, default=d.lam, help=f"BC weight; RL gets 1 - lam (default {d.lam})")

@@ -7,7 +7,6 @@ import pytest
 
 from gatac_jax.learn import agent, losses, replay
 from gatac_jax.learn.losses import Hyper, LossConfig
-from gatac_jax.learn.pointnet2 import PRESETS
 
 from synthetic import NUM_POINTS, synthetic_batch
 

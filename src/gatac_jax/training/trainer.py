@@ -13,7 +13,6 @@ replay buffers, the PRNG key and the iteration count.
 from __future__ import annotations
 
 import dataclasses
-import logging
 from typing import Any
 
 import jax
@@ -27,8 +26,6 @@ from gatac_jax.learn.losses import Hyper
 from gatac_jax.learn.networks import ACTION_SCALE
 from gatac_jax.training import episodes
 from gatac_jax.training.config import TrainConfig
-
-log = logging.getLogger(__name__)
 
 
 @jax.tree_util.register_dataclass
@@ -122,6 +119,7 @@ class Trainer:
 
     def init(self) -> Carry:
         return init_carry(self.config)
+
     # ---------------------------------------------------------- iteration
     def _iteration(self, carry: Carry, hyper: Hyper) -> tuple[Carry, dict[str, jax.Array]]:
         cfg = self.config
