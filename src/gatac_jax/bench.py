@@ -99,63 +99,69 @@ def bench_env(batch: int, steps: int, camera_name: str = "none", seed: int = 0, 
     }
 
 
-def bench_update(preset: str, batch: int, algo: str, steps: int, num_points: int = 1024) -> dict:
-    """Times `steps` compiled updates on a synthetic batch of `batch` transitions; returns one JSON row."""
-    from gatac_jax.learn import agent
-    from gatac_jax.learn.losses import Hyper, LossConfig
+def bench_update(preset: str, batch: int, algo: str, steps: int, num_points: int = 1024,
+                 store_groups: bool | None = None) -> dict:
+    """Times `steps` compiled updates at batch size `batch` on synthetic rows; returns one JSON row.
 
+    Each update samples its batch from two replay buffers of 2 x batch distinct rows, as training does: with one
+    fixed batch XLA hoists whatever depends on the points alone (the grouping, the gathers) out of the loop, and
+    an earlier version of this benchmark timed updates ~3x faster than training ran them. `store_groups`
+    (default: the preset's training default) stores the clouds' grouping with the rows, as
+    `TrainConfig.store_groups` does; otherwise every update computes it."""
+    from gatac_jax.learn import agent, replay
+    from gatac_jax.learn.losses import Hyper, LossConfig
+    from gatac_jax.learn.pointnet2 import PRESETS
+    from gatac_jax.training.config import PRESET_DEFAULTS
+
+    if store_groups is None:
+        store_groups = PRESET_DEFAULTS[preset]["store_groups"]
     config = agent.AgentConfig(preset=preset, loss=LossConfig(algo=algo))
     key = jax.random.PRNGKey(0)
     state = agent.init(key, config, num_points)
+    n = 2 * batch  # rows per buffer
     k = jax.random.split(key, 4)
-    points = jax.random.uniform(k[0], (batch, num_points, 3), minval=-0.05, maxval=0.05) + jnp.array([0, 0, 0.3])
+    points = jax.random.uniform(k[0], (n, num_points, 3), minval=-0.05, maxval=0.05) + jnp.array([0, 0, 0.3])
     rows = {
-        "points": points, "valid": jnp.ones((batch, num_points), bool), "remaining": jnp.full(batch, 10.0),
-        "next_points": points, "next_valid": jnp.ones((batch, num_points), bool),
-        "next_remaining": jnp.full(batch, 9.0),
-        "action": jax.random.uniform(k[1], (batch, 6), minval=-0.05, maxval=0.05),
-        "expert_action": jax.random.uniform(k[2], (batch, 6), minval=-0.05, maxval=0.05),
-        "goal": jnp.tile(jnp.array([1.0, 0, 0, 0, 0, 0, 0.1]), (batch, 1)),
-        "reward": jnp.zeros(batch), "terminal": jnp.zeros(batch), "expert": jnp.ones(batch, bool),
-        "expert_episode": jnp.ones(batch, bool), "dart": jnp.zeros(batch, bool), "success": jnp.ones(batch, bool),
+        "points": points, "valid": jnp.ones((n, num_points), bool), "remaining": jnp.full(n, 10.0),
+        "next_points": points + 0.005 * jax.random.normal(k[3], points.shape),
+        "next_valid": jnp.ones((n, num_points), bool), "next_remaining": jnp.full(n, 9.0),
+        "action": jax.random.uniform(k[1], (n, 6), minval=-0.05, maxval=0.05),
+        "expert_action": jax.random.uniform(k[2], (n, 6), minval=-0.05, maxval=0.05),
+        "goal": jnp.tile(jnp.array([1.0, 0, 0, 0, 0, 0, 0.1]), (n, 1)),
+        "reward": jnp.zeros(n), "terminal": jnp.zeros(n), "expert": jnp.ones(n, bool),
+        "expert_episode": jnp.ones(n, bool), "dart": jnp.zeros(n, bool), "success": jnp.ones(n, bool),
     }
+    if store_groups:
+        rows.update(agent.grouping_rows(config, rows))
+    encoder = PRESETS[preset] if store_groups else None
+    buffers = tuple(replay.add(replay.init(n, num_points, encoder), rows) for _ in range(2))
     hyper = Hyper(jnp.asarray(1.5), jnp.asarray(0.01), jnp.asarray(0.9))
 
-    def one(state, rows, key):
-        return agent.update(config, state, rows, key, hyper)
-
-    def fresh(rows, key):
-        """This update's batch: the clouds jittered by 1 mm. Training samples a new batch every update; with one
-        fixed batch XLA hoists the point grouping (FPS, ball query: it depends on the points only) out of the
-        scan, and an earlier version of this benchmark timed updates ~3x faster than training ran them."""
-        k1, k2 = jax.random.split(key)
-        return dict(rows, points=rows["points"] + 1e-3 * jax.random.normal(k1, rows["points"].shape),
-                    next_points=rows["next_points"] + 1e-3 * jax.random.normal(k2, rows["points"].shape))
+    def one(state, buffers, key):
+        k_sample, k_update = jax.random.split(key)
+        return agent.update(config, state, replay.sample_mixture(*buffers, k_sample, batch), k_update, hyper)
 
     @jax.jit
-    def run(state, rows, key):
-        def body(s, k):
-            k_rows, k_update = jax.random.split(k)
-            return one(s, fresh(rows, k_rows), k_update)
-
-        state, metrics = jax.lax.scan(body, state, jax.random.split(key, steps))
+    def run(state, buffers, key):
+        state, metrics = jax.lax.scan(lambda s, k: one(s, buffers, k), state, jax.random.split(key, steps))
         return state, metrics["critic_loss"][-1]
 
     t0 = time.perf_counter()
-    compiled = run.lower(state, rows, key).compile()
+    compiled = run.lower(state, buffers, key).compile()
     compile_s = time.perf_counter() - t0
-    flops = jax.jit(one).lower(state, rows, key).compile().cost_analysis()
+    flops = jax.jit(one).lower(state, buffers, key).compile().cost_analysis()
     flops = flops[0] if isinstance(flops, (list, tuple)) else flops
-    jax.block_until_ready(compiled(state, rows, key))
+    jax.block_until_ready(compiled(state, buffers, key))
     t0 = time.perf_counter()
-    _, loss = jax.block_until_ready(compiled(state, rows, jax.random.PRNGKey(1)))
+    _, loss = jax.block_until_ready(compiled(state, buffers, jax.random.PRNGKey(1)))
     elapsed = time.perf_counter() - t0
     if not bool(jnp.isfinite(loss)):
         raise RuntimeError("non-finite loss in the update benchmark")
     return {
         "bench": "update", "preset": preset, "algo": algo, "batch": batch, "num_points": num_points,
-        "steps": steps, "compile_s": round(compile_s, 2), "seconds_per_update": round(elapsed / steps, 5),
-        "updates_per_s": round(steps / elapsed, 2), "gflops_per_update": round(float(flops.get("flops", 0)) / 1e9, 3),
+        "steps": steps, "store_groups": store_groups, "compile_s": round(compile_s, 2),
+        "seconds_per_update": round(elapsed / steps, 5), "updates_per_s": round(steps / elapsed, 2),
+        "gflops_per_update": round(float(flops.get("flops", 0)) / 1e9, 3),
         "device": jax.devices()[0].device_kind, "jax": jax.__version__,
     }
 
@@ -178,6 +184,8 @@ def main(argv: list[str] | None = None) -> int:
     up.add_argument("--batch", type=_parse_batches, default=[256], help="comma-separated batch sizes (default 256)")
     up.add_argument("--algo", choices=["bc", "ddpg", "tac"], default="tac", help="algorithm (default tac)")
     up.add_argument("--steps", type=int, default=20, help="timed updates (default 20)")
+    up.add_argument("--store-groups", action=argparse.BooleanOptionalAction, default=None,
+                    help="rows carry their stored grouping, as in training (default: cpu yes, paper no)")
     up.add_argument("--json", metavar="FILE", help="also write the rows as a JSON list to FILE")
     args = parser.parse_args(argv)
     if args.steps < 1:
@@ -186,12 +194,13 @@ def main(argv: list[str] | None = None) -> int:
     enable_compilation_cache()
     rows = []
     if args.what == "update":
-        print(f"{'preset':>6} {'algo':>5} {'batch':>6} {'compile s':>10} {'updates/s':>10} {'ms/update':>10} "
-              f"{'GFLOP/update':>13}  device")
+        print(f"{'preset':>6} {'algo':>5} {'batch':>6} {'groups':>7} {'compile s':>10} {'updates/s':>10} "
+              f"{'ms/update':>10} {'GFLOP/update':>13}  device")
         for batch in args.batch:
-            row = bench_update(args.preset, batch, args.algo, args.steps)
+            row = bench_update(args.preset, batch, args.algo, args.steps, store_groups=args.store_groups)
             rows.append(row)
-            print(f"{row['preset']:>6} {row['algo']:>5} {batch:>6} {row['compile_s']:>10.1f} "
+            grouping = "stored" if row["store_groups"] else "update"
+            print(f"{row['preset']:>6} {row['algo']:>5} {batch:>6} {grouping:>7} {row['compile_s']:>10.1f} "
                   f"{row['updates_per_s']:>10.2f} {1000 * row['seconds_per_update']:>10.1f} "
                   f"{row['gflops_per_update']:>13.2f}  {row['device']}", flush=True)
         if args.json:

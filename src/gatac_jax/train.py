@@ -47,6 +47,8 @@ def parse_args(argv: list[str]) -> tuple[argparse.Namespace, TrainConfig]:
     p.add_argument("--updates-per-episode", type=float, default=d.updates_per_episode,
                    help="gradient updates per collected episode (default GA-DDPG's 20 per 7 = 2.857)")
     p.add_argument("--replay-capacity", type=int, help="transitions per buffer (default: cpu 20000, paper 500000)")
+    p.add_argument("--store-groups", action=argparse.BooleanOptionalAction, default=None,
+                   help="store each cloud's PointNet++ grouping with its replay row (default: cpu yes, paper no)")
     p.add_argument("--objects", default=d.objects, help="train (procedural shapes; default), ycb, or a mesh "
                                                         "file / folder (needs --scale)")
     p.add_argument("--scale", type=float, default=None, help="mesh units -> metres, for mesh paths")
@@ -72,6 +74,7 @@ def parse_args(argv: list[str]) -> tuple[argparse.Namespace, TrainConfig]:
             args.preset, algo=args.algo, q=args.q, alpha=args.alpha, lam=args.lam, seed=args.seed,
             num_envs=args.num_envs, updates=args.updates, batch_size=args.batch_size,
             updates_per_episode=args.updates_per_episode, replay_capacity=args.replay_capacity,
+            store_groups=args.store_groups,
             objects=args.objects, scale=args.scale, object_count=args.object_count,
             eval_objects=args.eval_objects, camera=args.camera, horizon=args.horizon, eval_every=args.eval_every,
             eval_episodes=args.eval_episodes, checkpoint_every=args.checkpoint_every)

@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from gatac_jax.learn import agent, losses, replay
+from gatac_jax.learn import agent, losses, pointnet2, replay
 from gatac_jax.learn.losses import Hyper, LossConfig
 
 from synthetic import NUM_POINTS, synthetic_batch
@@ -117,3 +117,26 @@ def test_replay_mixture_is_half_expert_half_online():
     online = replay.add(online, rows)
     mixed = replay.sample_mixture(expert, online, jax.random.PRNGKey(0), 16)
     assert int(jnp.sum(mixed["reward"] == 7.0)) == 8
+
+
+def test_stored_grouping_round_trips_through_replay_and_gives_the_same_update(compiled, batch):
+    """Rows that carry their grouping (the cpu preset's replay) update exactly as rows whose grouping the update
+    computes: the grouping of float16-stored points is what both see."""
+    config, update = compiled["tac"]
+    encoder = pointnet2.PRESETS[config.preset]
+    rows = dict(batch, points=batch["points"].astype(jnp.float16), next_points=batch["next_points"].astype(jnp.float16))
+    rows.update(agent.grouping_rows(config, rows))
+    n = rows["points"].shape[0]
+    buf = replay.add(replay.init(n, NUM_POINTS, encoder), rows)
+    assert buf.data["groups_balls1"].dtype == jnp.int16
+    stored = replay.sample(buf, jax.random.PRNGKey(3), n)
+    plain = {k: v for k, v in stored.items() if "groups_" not in k}
+    assert set(stored) - set(plain) == {f"{p}groups_{f}" for p in ("", "next_") for f in pointnet2.Groups._fields}
+    state = agent.init(jax.random.PRNGKey(0), config, NUM_POINTS)
+    with_groups, m1 = update(state, stored, jax.random.PRNGKey(1), HYPER)
+    without, m2 = update(state, plain, jax.random.PRNGKey(1), HYPER)
+    for key in m1:
+        np.testing.assert_allclose(m1[key], m2[key], rtol=1e-5, atol=1e-6, err_msg=key)
+    jax.tree.map(lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6), with_groups.actor_params,
+                 without.actor_params)
+    assert replay.transition_bytes(1024, encoder) - replay.transition_bytes(1024) == 2 * 1200

@@ -40,6 +40,35 @@ def test_ball_query_takes_first_hits_in_index_order_and_pads_with_the_first():
     assert bool(ok[0].all()) and bool(ok[1].all()) and not bool(ok[2].any())  # an empty ball is masked
 
 
+def numpy_ball_query(xyz, valid, centres, radius, k):
+    """Per centre: the first k valid points within radius in index order, padded with the first; None if empty."""
+    out = []
+    for c in centres:
+        hits = np.flatnonzero((((xyz - c) ** 2).sum(-1) < radius**2) & valid)
+        out.append(None if len(hits) == 0 else np.concatenate([hits[:k], np.full(max(0, k - len(hits)), hits[0])]))
+    return out
+
+
+def test_ball_query_matches_reference_on_hand_frame_clouds():
+    """A cloud the size and place of a real observation (~0.3 m in front of the hand), with invalid points and
+    centres off the points: every ball equals the brute-force first-k-in-index-order answer."""
+    rng = np.random.default_rng(1)
+    xyz = (rng.uniform(-0.05, 0.05, size=(1024, 3)) + [0.0, 0.02, 0.3]).astype(np.float32)
+    valid = rng.uniform(size=1024) > 0.2
+    centres = np.concatenate([xyz[rng.choice(1024, 24, replace=False)] + rng.normal(0, 0.01, size=(24, 3)),
+                              [[0.0, 0.0, 0.0]]]).astype(np.float32)  # the last ball is empty
+    idx, ok = pointnet2.ball_query(jnp.asarray(xyz), jnp.asarray(valid), jnp.asarray(centres), 0.02, 16)
+    idx, ok = np.asarray(idx), np.asarray(ok)
+    reference = numpy_ball_query(xyz, valid, centres, 0.02, 16)
+    assert reference[-1] is None and sum(r is not None and len(set(r)) < 16 for r in reference) > 0  # both cases
+    for i, ref in enumerate(reference):
+        if ref is None:
+            assert not ok[i].any()
+        else:
+            assert ok[i].all()
+            np.testing.assert_array_equal(idx[i], ref)
+
+
 def test_invalid_points_never_change_the_encoding(batch):
     model = PointNet2(TINY)
     xyz, valid = batch["points"][:4], batch["valid"][:4]
@@ -74,3 +103,16 @@ def test_precomputed_groups_give_the_same_encoding(batch):
     # Groups of other clouds change the encoding: they are really used.
     other = pointnet2.group_indices(TINY, xyz[::-1], valid[::-1])
     assert not np.allclose(model.apply(params, xyz, feats, valid, other), model.apply(params, xyz, feats, valid))
+
+
+def test_shared_features_equal_the_same_features_on_every_point(batch):
+    """The critic's action enters as `shared` features after grouping; that must equal giving every point the
+    same channels (GA-DDPG's concatenation), with the same parameters."""
+    model = PointNet2(TINY)
+    xyz, valid = batch["points"][:4], batch["valid"][:4]
+    shared = jax.random.normal(jax.random.PRNGKey(2), (4, 6))
+    per_point = jnp.broadcast_to(shared[:, None, :], xyz.shape[:-1] + (6,))
+    params = model.init(jax.random.PRNGKey(0), xyz, per_point, valid)
+    none = jnp.zeros(xyz.shape[:-1] + (0,))
+    np.testing.assert_allclose(model.apply(params, xyz, none, valid, shared=shared),
+                               model.apply(params, xyz, per_point, valid), rtol=1e-5, atol=1e-6)

@@ -107,15 +107,34 @@ def _update_targets(config: AgentConfig, state: TrainState, actor_params, critic
     return actor_target, {"params": params}
 
 
+def grouping_rows(config: AgentConfig, rows: dict[str, jax.Array]) -> dict[str, jax.Array]:
+    """The `groups_*` and `next_groups_*` replay fields (`replay.group_spec`) of rows with points / next_points."""
+    encoder = PRESETS[config.preset]
+    out = {}
+    for prefix in ("", "next_"):
+        groups = pointnet2.group_indices(encoder, rows[prefix + "points"].astype(jnp.float32), rows[prefix + "valid"])
+        out.update({f"{prefix}groups_{name}": value for name, value in groups._asdict().items()})
+    return out
+
+
+def _batch_groups(config: AgentConfig, batch: dict[str, jax.Array], prefix: str) -> pointnet2.Groups:
+    """The grouping of the batch's `prefix` clouds: as stored with the rows, else computed here."""
+    if prefix + "groups_centres1" in batch:
+        return pointnet2.Groups(*(batch[f"{prefix}groups_{name}"].astype(jnp.int32) if "ok" not in name
+                                  else batch[f"{prefix}groups_{name}"] for name in pointnet2.Groups._fields))
+    return pointnet2.group_indices(PRESETS[config.preset], batch[prefix + "points"], batch[prefix + "valid"])
+
+
 def update(config: AgentConfig, state: TrainState, batch: dict[str, jax.Array], key: jax.Array,
            hyper: Hyper) -> tuple[TrainState, dict[str, jax.Array]]:
-    """One gradient update of actor and critic from the same parameter values and the same random draws."""
+    """One gradient update of actor and critic from the same parameter values and the same random draws.
+
+    The five encoder passes see two sets of clouds (s and s'); their grouping (FPS and ball queries, most of a CPU
+    encoder pass) comes from the batch's `groups_*` fields when the replay stores them, else is computed once per
+    set here."""
     k_critic, k_actor = jax.random.split(key)
     actor_apply, critic_apply = config.actor.apply, config.critic.apply
-    # The five encoder passes below see two sets of clouds (s and s'); group each set once (most of the CPU cost).
-    encoder = PRESETS[config.preset]
-    batch = dict(batch, groups=pointnet2.group_indices(encoder, batch["points"], batch["valid"]),
-                 next_groups=pointnet2.group_indices(encoder, batch["next_points"], batch["next_valid"]))
+    batch = dict(batch, groups=_batch_groups(config, batch, ""), next_groups=_batch_groups(config, batch, "next_"))
     step = state.step + 1
     apply_rl = ((step % config.loss.policy_delay) == 0).astype(jnp.float32)
 

@@ -58,15 +58,15 @@ class Actor(nn.Module):
 
 class Critic(nn.Module):
     """Twin Q(s, a) and a goal head. The scaled action is broadcast to every point as 6 extra channels (GA-DDPG's
-    `sa_channel_concat`), so the action enters through the encoder. Returns (q1 (B,), q2 (B,), goal (B, 7))."""
+    `sa_channel_concat`; appended after grouping, see `PointNet2`), so the action enters through the encoder. Returns (q1 (B,), q2 (B,), goal (B, 7))."""
 
     encoder: PointNetConfig
     hidden: tuple[int, ...] = (256, 256)
 
     @nn.compact
     def __call__(self, xyz, valid, remaining, action, groups: Groups | None = None):
-        action_channels = jnp.broadcast_to(action[:, None, :], xyz.shape[:-1] + (ACTION_DIM,))
-        feat = PointNet2(self.encoder, name="encoder")(xyz, action_channels, valid, groups)
+        feat = PointNet2(self.encoder, name="encoder")(xyz, jnp.zeros(xyz.shape[:-1] + (0,)), valid, groups,
+                                                       shared=action)
         x = jnp.concatenate([feat, remaining[:, None]], axis=-1)
         q1 = nn.Dense(1, kernel_init=_xavier, name="q1_out")(_mlp(x, self.hidden, "q1_"))[:, 0]
         q2 = nn.Dense(1, kernel_init=_xavier, name="q2_out")(_mlp(x, self.hidden, "q2_"))[:, 0]

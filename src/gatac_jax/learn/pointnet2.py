@@ -36,6 +36,10 @@ class PointNetConfig:
     sa2: SetAbstraction
     global_widths: tuple[int, ...]  # group-all layer
     fc_widths: tuple[int, ...]  # head after the global max-pool; the last width is the feature size
+    # LayerNorm in the point-wise MLPs of SA1 and SA2 (the FC head always has it). On a CPU their backward pass
+    # costs more than the layers themselves (XLA materialises the broadcast scale per grouped point), so the cpu
+    # preset leaves it out there; the group-all layer and the head keep it.
+    point_norm: bool = True
 
     @property
     def feature_size(self) -> int:
@@ -58,8 +62,19 @@ PRESETS = {
         sa2=SetAbstraction(8, 0.04, 16, (32, 64)),
         global_widths=(64, 128),
         fc_widths=(128,),
+        point_norm=False,
     ),
 }
+
+
+def first_argmax(x: jax.Array) -> jax.Array:
+    """Index of the first maximum along the last axis, as int32.
+
+    Same result as `jnp.argmax`, written as two plain reductions: XLA's CPU backend lowers argmax to a variadic
+    (value, index) reduction that does not vectorise, and FPS calls it once per centre."""
+    n = x.shape[-1]
+    top = jnp.max(x, axis=-1, keepdims=True)
+    return jnp.min(jnp.where(x == top, jnp.arange(n), n), axis=-1).astype(jnp.int32)
 
 
 def farthest_point_sample(xyz: jax.Array, valid: jax.Array, num: int) -> jax.Array:
@@ -68,33 +83,44 @@ def farthest_point_sample(xyz: jax.Array, valid: jax.Array, num: int) -> jax.Arr
     Starts from the first valid point (the original starts from point 0). With fewer valid points than `num`,
     valid points repeat; with none, index 0 repeats (its output is masked downstream).
     """
-    first = jnp.argmax(valid)
+    coords = xyz.T  # (3, N): each distance update is then three contiguous vector operations
+    first = first_argmax(valid.astype(jnp.int32))
     min_dist = jnp.where(valid, jnp.inf, -jnp.inf)
 
     def body(i, carry):
-        idx, min_dist = carry
-        d = jnp.sum((xyz - xyz[idx[i - 1]]) ** 2, axis=-1)
+        idx, min_dist, last = carry
+        d = jnp.sum((coords - coords[:, last][:, None]) ** 2, axis=0)
         min_dist = jnp.where(valid, jnp.minimum(min_dist, d), -jnp.inf)
-        return idx.at[i].set(jnp.argmax(min_dist)), min_dist
+        nxt = first_argmax(min_dist)
+        return idx.at[i].set(nxt), min_dist, nxt
 
     idx = jnp.zeros(num, jnp.int32).at[0].set(first)
-    idx, _ = jax.lax.fori_loop(1, num, body, (idx, min_dist))
+    idx, _, _ = jax.lax.fori_loop(1, num, body, (idx, min_dist, first))
     return jax.lax.stop_gradient(idx)
 
 
 def ball_query(xyz: jax.Array, valid: jax.Array, centres: jax.Array, radius: float,
                num_samples: int) -> tuple[jax.Array, jax.Array]:
     """For each centre (M, 3): the first `num_samples` valid points of xyz (N, 3) within `radius`, in index order,
-    padded with the first hit. Returns (indices (M, k), valid (M, k): False where a ball is empty)."""
+    padded with the first hit. Returns (indices (M, k), valid (M, k): False where a ball is empty).
+
+    Squared distances come from one small matrix product, |c|^2 + |x|^2 - 2 c.x, on coordinates centred on the
+    cloud's mean (so that rounding stays far below radius^2); the j-th hit of a ball is found by binary search in
+    the running count of hits. Both are several times faster on a CPU than pairwise differences and a top-k.
+    """
     n = xyz.shape[0]
-    d2 = jnp.sum((centres[:, None, :] - xyz[None, :, :]) ** 2, axis=-1)  # (M, N)
+    mid = jnp.mean(xyz, axis=0)
+    x, c = xyz - mid, centres - mid
+    d2 = jnp.sum(c**2, axis=-1)[:, None] + jnp.sum(x**2, axis=-1)[None, :] - 2.0 * c @ x.T  # (M, N)
     within = (d2 < radius**2) & valid[None, :]
-    order = jnp.where(within, jnp.arange(n), n + jnp.arange(n))  # hits first, by index
+    hits = jnp.cumsum(within.astype(jnp.int32), axis=-1)  # (M, N): hits among points 0..i
+    count = hits[:, -1:]
     k = min(num_samples, n)
-    _, idx = jax.lax.top_k(-order, k)  # the k smallest keys, ascending
-    count = jnp.sum(within, axis=-1, keepdims=True)
-    slot = jnp.arange(k)[None, :]
-    idx = jnp.where(slot < count, idx, idx[:, :1])
+    slot = jnp.arange(k)
+    # The (j+1)-th hit is the first index whose running count reaches j + 1.
+    idx = jax.vmap(lambda h: jnp.searchsorted(h, slot + 1, side="left", method="scan_unrolled"))(hits)
+    idx = jnp.minimum(idx, n - 1)  # an empty ball's search runs off the end; it is masked out anyway
+    idx = jnp.where(slot[None, :] < count, idx, idx[:, :1]).astype(jnp.int32)
     if k < num_samples:  # tiny clouds: repeat the first hit up to the requested sample count
         idx = jnp.concatenate([idx, jnp.repeat(idx[:, :1], num_samples - k, axis=1)], axis=1)
     return jax.lax.stop_gradient(idx), jnp.broadcast_to(count > 0, idx.shape)
@@ -108,14 +134,15 @@ def masked_max(h: jax.Array, mask: jax.Array, axis: int) -> jax.Array:
 
 
 class SharedMLP(nn.Module):
-    """Point-wise Dense -> LayerNorm -> ReLU layers on the last axis."""
+    """Point-wise Dense -> LayerNorm -> ReLU layers on the last axis (Dense with bias -> ReLU without `norm`)."""
 
     widths: tuple[int, ...]
+    norm: bool = True
 
     @nn.compact
     def __call__(self, x):
         for w in self.widths:
-            x = nn.relu(nn.LayerNorm()(nn.Dense(w, use_bias=False)(x)))
+            x = nn.relu(nn.LayerNorm()(nn.Dense(w, use_bias=False)(x)) if self.norm else nn.Dense(w)(x))
         return x
 
 
@@ -164,12 +191,16 @@ def _take(values: jax.Array, idx: jax.Array) -> jax.Array:
 class PointNet2(nn.Module):
     """Encodes a batch of clouds: xyz (B, N, 3) m, features (B, N, C), valid (B, N) -> (B, feature_size).
 
-    `groups` (from `group_indices` on the same xyz and valid) skips recomputing the grouping."""
+    `groups` (from `group_indices` on the same xyz and valid) skips recomputing the grouping. `shared` (B, S) are
+    features common to every point of a cloud (the critic's action): the result equals passing them broadcast as
+    per-point features, but they are appended after the grouping gather, so no gradient is scattered back through
+    a (B, N, S) copy (on a CPU that scatter made a large part of the backward pass).
+    """
 
     config: PointNetConfig
 
     @nn.compact
-    def __call__(self, xyz, features, valid, groups: Groups | None = None):
+    def __call__(self, xyz, features, valid, groups: Groups | None = None, shared: jax.Array | None = None):
         cfg = self.config
         g = group_indices(cfg, xyz, valid) if groups is None else groups
         feats = jnp.concatenate([xyz, features], axis=-1)  # absolute xyz is a feature too, as in GA-DDPG
@@ -180,10 +211,13 @@ class PointNet2(nn.Module):
             return centre_xyz, jnp.concatenate([rel, _take(point_feats, balls)], axis=-1)
 
         c1, g1 = grouped(xyz, feats, g.centres1, g.balls1)
-        f1 = masked_max(SharedMLP(cfg.sa1.widths, name="sa1")(g1), g.ok1, axis=2)  # (B, M1, C1)
+        if shared is not None:
+            g1 = jnp.concatenate([g1, jnp.broadcast_to(shared[:, None, None, :], g1.shape[:3] + shared.shape[-1:])],
+                                 axis=-1)
+        f1 = masked_max(SharedMLP(cfg.sa1.widths, cfg.point_norm, name="sa1")(g1), g.ok1, axis=2)  # (B, M1, C1)
         v1 = _take(valid, g.centres1)
         c2, g2 = grouped(c1, f1, g.centres2, g.balls2)
-        f2 = masked_max(SharedMLP(cfg.sa2.widths, name="sa2")(g2), g.ok2, axis=2)  # (B, M2, C2)
+        f2 = masked_max(SharedMLP(cfg.sa2.widths, cfg.point_norm, name="sa2")(g2), g.ok2, axis=2)  # (B, M2, C2)
         v2 = _take(v1, g.centres2)
         g3 = SharedMLP(cfg.global_widths, name="sa3")(jnp.concatenate([c2, f2], axis=-1))
         h = masked_max(g3, v2, axis=1)  # (B, C3)

@@ -6,7 +6,8 @@ observation explicitly doubles the point storage but keeps a row self-contained,
 environments that finish at different times write rows independently.
 
 Bytes per transition at N = 1024 points: 2 x (1024 x 3 x 2 B + 1024 B) = 14,336 B of points and masks, plus
-~124 B of scalars and vectors: about 14.5 KB (`transition_bytes`). 24 GiB of host memory hold ~1.7M transitions,
+~124 B of scalars and vectors: about 14.5 KB (`transition_bytes`). The cpu preset also stores both clouds' PointNet++
+grouping (int16 indices and flags, 2 x 1,200 B: 16.8 KB a row), since recomputing it dominated a CPU update. 24 GiB of host memory hold ~1.7M transitions,
 80 GB of GPU memory ~5.5M (before anything else uses it); GA-DDPG keeps 2 x 500k.
 """
 
@@ -19,12 +20,26 @@ import jax.numpy as jnp
 import numpy as np
 
 from gatac_jax.learn.networks import ACTION_DIM, GOAL_DIM
+from gatac_jax.learn.pointnet2 import PointNetConfig
 
 
-def transition_spec(num_points: int) -> dict[str, tuple[tuple[int, ...], np.dtype]]:
-    """Field name -> (per-row shape, storage dtype)."""
+def group_spec(encoder: PointNetConfig) -> dict[str, tuple[tuple[int, ...], np.dtype]]:
+    """Row fields of one cloud's stored PointNet++ grouping (`pointnet2.Groups`, one cloud): `groups_<field>`."""
+    m1, k1, m2, k2 = (encoder.sa1.num_centres, encoder.sa1.num_samples, encoder.sa2.num_centres,
+                      encoder.sa2.num_samples)
+    return {"groups_centres1": ((m1,), jnp.int16), "groups_balls1": ((m1, k1), jnp.int16),
+            "groups_ok1": ((m1, k1), jnp.bool_), "groups_centres2": ((m2,), jnp.int16),
+            "groups_balls2": ((m2, k2), jnp.int16), "groups_ok2": ((m2, k2), jnp.bool_)}
+
+
+def transition_spec(num_points: int, encoder: PointNetConfig | None = None
+                    ) -> dict[str, tuple[tuple[int, ...], np.dtype]]:
+    """Field name -> (per-row shape, storage dtype). With `encoder`, each row also stores the grouping of both
+    clouds (FPS and ball-query indices): it depends on the points alone, so the update need not recompute it."""
     obs = {"points": ((num_points, 3), jnp.float16), "valid": ((num_points,), jnp.bool_),
            "remaining": ((), jnp.float32)}
+    if encoder is not None:
+        obs.update(group_spec(encoder))
     spec = dict(obs)
     spec.update({"next_" + k: v for k, v in obs.items()})
     spec.update({
@@ -36,9 +51,9 @@ def transition_spec(num_points: int) -> dict[str, tuple[tuple[int, ...], np.dtyp
     return spec
 
 
-def transition_bytes(num_points: int) -> int:
+def transition_bytes(num_points: int, encoder: PointNetConfig | None = None) -> int:
     return sum(int(np.prod(shape, dtype=np.int64)) * np.dtype(dtype).itemsize
-               for shape, dtype in transition_spec(num_points).values())
+               for shape, dtype in transition_spec(num_points, encoder).values())
 
 
 @jax.tree_util.register_dataclass
@@ -55,10 +70,12 @@ class Replay:
         return next(iter(self.data.values())).shape[0]
 
 
-def init(capacity: int, num_points: int) -> Replay:
+def init(capacity: int, num_points: int, encoder: PointNetConfig | None = None) -> Replay:
+    """An empty buffer; with `encoder`, rows also hold both clouds' grouping (`transition_spec`)."""
     if capacity < 1:
         raise ValueError(f"replay capacity must be >= 1, got {capacity}")
-    data = {k: jnp.zeros((capacity,) + shape, dtype) for k, (shape, dtype) in transition_spec(num_points).items()}
+    spec = transition_spec(num_points, encoder)
+    data = {k: jnp.zeros((capacity,) + shape, dtype) for k, (shape, dtype) in spec.items()}
     return Replay(data, jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32))
 
 

@@ -23,10 +23,13 @@ ALGOS = ("bc", "ddpg", "tac")
 PRESET_DEFAULTS: dict[str, dict[str, Any]] = {
     # ~30 minutes on 2 cores (docs/results.md): a small encoder, a 56x56 camera (a quarter of the rays; the cloud
     # is accumulated over steps anyway), 32 envs per iteration and buffers of 20k transitions each.
-    "cpu": {"num_envs": 32, "batch_size": 128, "camera": "56x56", "replay_capacity": 20_000, "updates": 3_000},
+    # Its replay also stores each cloud's PointNet++ grouping (recomputing it per update cost more than the networks).
+    "cpu": {"num_envs": 32, "batch_size": 128, "camera": "56x56", "replay_capacity": 20_000, "updates": 3_000,
+            "store_groups": True},
     # GA-DDPG's scale: its encoder, 112x112 camera, batch 256, 500k-transition buffers, 80k updates.
+    # A GPU groups a batch in well under a millisecond, so its 2 x 500k rows do not store the grouping (+37 KB each).
     "paper": {"num_envs": 256, "batch_size": 256, "camera": "112x112", "replay_capacity": 500_000,
-              "updates": 80_000},
+              "updates": 80_000, "store_groups": False},
 }
 
 # Fields that may change when a run is resumed; every other field must match the checkpoint's.
@@ -50,6 +53,7 @@ class TrainConfig:
     updates: int = 3_000  # gradient updates in all (the run's length)
     updates_per_episode: float = 20 / 7  # GA-DDPG: 20 updates per iteration of 7 one-episode workers
     replay_capacity: int = 20_000  # transitions per buffer (expert and online)
+    store_groups: bool = True  # rows keep both clouds' PointNet++ grouping (`replay.group_spec`), computed once
     warmup_iterations: int = 1  # first iterations: expert episodes only, no updates (GA-DDPG fills for 10)
     expert_ratio: float = 0.5  # probability that an iteration is an expert (DART) iteration
     expert_init_max: int = 15  # policy iterations: the expert acts for the first k ~ U{0..max} steps (not bc)

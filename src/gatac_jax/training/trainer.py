@@ -24,6 +24,7 @@ from gatac_jax.expert.policy import Expert
 from gatac_jax.learn import agent, losses, replay
 from gatac_jax.learn.losses import Hyper
 from gatac_jax.learn.networks import ACTION_SCALE
+from gatac_jax.learn.pointnet2 import PRESETS
 from gatac_jax.training import episodes
 from gatac_jax.training.config import TrainConfig
 
@@ -62,9 +63,10 @@ def init_carry(config: TrainConfig) -> Carry:
     """A fresh carry: initial parameters (targets as copies), empty buffers, the run's PRNG key, iteration 0."""
     key, k_agent = jax.random.split(jax.random.PRNGKey(config.seed))
     n = config.env_config().num_points
+    encoder = PRESETS[config.preset] if config.store_groups else None
     carry = Carry(agent=agent.init(k_agent, config.agent_config(), n),
-                  expert_buffer=replay.init(config.replay_capacity, n),
-                  online_buffer=replay.init(config.replay_capacity, n),
+                  expert_buffer=replay.init(config.replay_capacity, n, encoder),
+                  online_buffer=replay.init(config.replay_capacity, n, encoder),
                   key=key, iteration=jnp.zeros((), jnp.int32))
     # Targets start as the very arrays of the online parameters; the iteration donates its carry, and XLA
     # refuses to donate one buffer twice, so every leaf gets its own.
@@ -134,6 +136,8 @@ class Trainer:
             dagger_prob=cfg.dagger_prob)
         if cfg.algo == "bc":  # GA-DDPG's BC keeps only successful expert episodes
             mask = mask & (~expert_iteration | rows["success"])
+        if cfg.store_groups:  # grouped once here instead of in every update that samples the row
+            rows = dict(rows, **agent.grouping_rows(self.agent_config, rows))
 
         expert_buffer, online_buffer = jax.lax.cond(
             expert_iteration,
