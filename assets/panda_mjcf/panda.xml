@@ -22,7 +22,7 @@
               solref="0.01 1" solimp="0.95 0.99 0.001" material="panda_black"/>
       </default>
       <default class="panda_finger">
-        <joint type="slide" axis="0 1 0" range="0 0.04" armature="0.02" damping="2"/>
+        <joint type="slide" axis="0 1 0" range="0 0.04" armature="0.5" damping="2"/>
       </default>
     </default>
   </default>

@@ -28,7 +28,8 @@ import numpy as np
 
 from gatac_jax.env.grasp import GraspEnv
 from gatac_jax.learn.losses import CONTROL_POINTS_ROTZ
-from gatac_jax.sim import control, geometry
+from gatac_jax.sim import control, geometry, panda_dh
+from gatac_jax.sim.scene import ROBOT_BASE_POS
 
 TCP_OFFSET = 0.1034
 
@@ -127,11 +128,11 @@ class Expert:
 
         standoff = poss - cfg.standoff * rots[:, :, 2]
         reach = jax.vmap(reachable)(rots, poss) & jax.vmap(reachable)(rots, standoff)
+        # Tiers, each far costlier than any hand-point distance: a valid, reachable grasp within max_rotation;
+        # else a valid reachable one; else the nearest valid one; padding never.
         big = 1e3
-        best = cost + big * ~(valid & reach & (turn <= cfg.max_rotation))  # preferred: all three hold
-        best = jnp.minimum(best, cost + 2 * big * ~(valid & reach))  # else any reachable one
-        best = jnp.minimum(best, cost + 4 * big * ~valid)  # else the nearest at all
-        return jnp.argmin(best).astype(jnp.int32)
+        tier = jnp.where(reach, jnp.where(turn <= cfg.max_rotation, 0.0, 1.0), 2.0) + 4.0 * ~valid
+        return jnp.argmin(cost + big * tier).astype(jnp.int32)
 
     # ----------------------------------------------------------------- action
     def ensure_grasps(self, states, grasp_ids: jax.Array) -> jax.Array:
@@ -164,17 +165,28 @@ class Expert:
         # Approach: the next point on the axis, standoff / approach_steps further in.
         step_len = cfg.standoff / cfg.approach_steps
         approach_pos = g_pos - jnp.maximum(0.0, -along - step_len) * approach
-        # Reach: a fraction 1 / (steps left) of the way to the standoff along the arc around the object.
+        # Reach: a fraction 1 / (steps left) of the way to the standoff, interpolated in joint space between the
+        # current joints and an IK solution of the standoff found from them (closed-form kinematics). Both ends
+        # lie within the joint limits, and so does every waypoint; a Cartesian path from an arbitrary start drove
+        # joints 4 and 7 into their limits, and the hand stalled short of the standoff.
         standoff_pos = g_pos - cfg.standoff * approach
-        centre = self.env.object_pose(state.data)[0]
         steps_left = jnp.maximum(cfg.reach_steps - state.info["step"], 1).astype(jnp.float32)
         frac = 1.0 / steps_left
+        q_now = state.data.qpos[jnp.asarray(self.env.index.arm_qpos)]
+        q_goal, e_pos, e_rot = self.env.solve_ik_dh(standoff_pos, g_rot, q_now)
+        joint_pos, joint_rot, _ = panda_dh.hand_pose_and_jacobian(q_now + frac * (q_goal - q_now),
+                                                                  base_pos=ROBOT_BASE_POS)
+        # Where IK finds no standoff solution, fall back to an arc around the object (direction slerped about
+        # its centre, radius interpolated), so a hand on the far side swings around the object, not through it.
+        centre = self.env.object_pose(state.data)[0]
         r_hand, r_goal = jnp.linalg.norm(hand_pos - centre), jnp.linalg.norm(standoff_pos - centre)
         direction = _slerp_direction((hand_pos - centre) / jnp.maximum(r_hand, 1e-6),
                                      (standoff_pos - centre) / jnp.maximum(r_goal, 1e-6), frac)
-        reach_pos = centre + (r_hand + frac * (r_goal - r_hand)) * direction
-        rotvec = geometry.rotation_error(g_rot, hand_rot)
-        reach_rot = geometry.rotation_from_vector(frac * rotvec) @ hand_rot
+        arc_pos = centre + (r_hand + frac * (r_goal - r_hand)) * direction
+        arc_rot = geometry.rotation_from_vector(frac * geometry.rotation_error(g_rot, hand_rot)) @ hand_rot
+        solved = (e_pos < 0.01) & (e_rot < math.radians(5.0))
+        reach_pos = jnp.where(solved, joint_pos, arc_pos)
+        reach_rot = jnp.where(solved, joint_rot, arc_rot)
 
         target_pos = jnp.where(lined_up, approach_pos, reach_pos)
         target_rot = jnp.where(lined_up, g_rot, reach_rot)

@@ -77,6 +77,7 @@ def simulate_action(
     """
     arm_act = jnp.asarray(index.arm_actuators)
     q_start = data.qpos[jnp.asarray(index.arm_qpos)]
+    g_start = data.ctrl[index.gripper_actuator]
     ramp_steps = max(1, int(round(ramp_fraction * n_substeps)))
 
     def substep(d, i):
@@ -84,7 +85,7 @@ def simulate_action(
         t = jnp.minimum((i + 1) / ramp_steps, 1.0)
         alpha = t * t * (3.0 - 2.0 * t)
         ctrl = d.ctrl.at[arm_act].set(q_start + alpha * (arm_target - q_start))
-        ctrl = ctrl.at[index.gripper_actuator].set(gripper_target)
+        ctrl = ctrl.at[index.gripper_actuator].set(g_start + alpha * (gripper_target - g_start))
         return mjx.step(model, d.replace(ctrl=ctrl)), None
 
     data, _ = jax.lax.scan(substep, data, jnp.arange(n_substeps))
