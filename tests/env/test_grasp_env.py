@@ -137,6 +137,19 @@ def test_episode_phases_and_no_success_without_a_grasp(box):
     np.testing.assert_array_equal(np.asarray(frozen.data.qpos), np.asarray(state.data.qpos))
 
 
+def test_a_diverged_simulation_ends_the_episode_as_a_failure(box):
+    """An env whose physics turns non-finite (here: a NaN velocity injected into env 0) is done at once, without
+    success, and keeps its last finite positions; the other envs are untouched."""
+    state = box.reset(box.keys(6))
+    broken = state.replace(data=state.data.replace(
+        qvel=state.data.qvel.at[0, box.env.index.object_dof].set(jnp.nan)))
+    out = box.step(broken, jnp.zeros((BATCH, 6)))
+    assert bool(out.done[0]) and not bool(out.info["success"][0])
+    np.testing.assert_array_equal(np.asarray(out.data.qpos[0]), np.asarray(state.data.qpos[0]))
+    assert np.isfinite(np.asarray(out.obs["points"])).all()
+    assert not bool(out.done[1:].any())
+
+
 def test_vmapped_batch_equals_single_runs(box):
     keys = box.keys(6)
     actions = jax.random.uniform(jax.random.PRNGKey(7), (3, BATCH, 6), minval=-1.0, maxval=1.0)

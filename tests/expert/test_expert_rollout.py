@@ -87,3 +87,16 @@ def test_expert_labels_states_it_did_not_visit(setup):
 def _quat_matrix(q):
     from gatac_jax.sim.objects import _quat_to_matrix
     return _quat_to_matrix(np.asarray(q, dtype=np.float64))
+
+
+def test_grasp_choice_prefers_reachable_then_small_turns_over_distance():
+    """The tiers of `Expert.choose`: reachability, then the rotation limit, then the hand-point distance."""
+    from gatac_jax.expert.policy import preferred_grasp
+
+    cost = jnp.array([0.01, 0.02, 0.30, 0.50, 0.001])
+    valid = jnp.array([True, True, True, True, False])  # index 4 is padding: never chosen, however near
+    reachable = jnp.array([False, True, True, True, True])
+    small_turn = jnp.array([True, False, True, True, True])
+    assert int(preferred_grasp(cost, valid, reachable, small_turn)) == 2  # the nearest of the best tier
+    assert int(preferred_grasp(cost, valid, reachable, jnp.zeros(5, bool))) == 1  # no small turn: reachable
+    assert int(preferred_grasp(cost, valid, jnp.zeros(5, bool), small_turn)) == 0  # none reachable: nearest

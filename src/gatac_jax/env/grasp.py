@@ -240,6 +240,10 @@ class GraspEnv:
         gripper = jnp.where(in_policy, cfg.gripper_open, cfg.gripper_closed)
         new_data = control.simulate_action(model, data, idx, q_target, gripper, self.n_substeps,
                                            cfg.ramp_fraction)
+        # A diverged simulation (rare: an object ejected by a contact, then NaN) ends the episode as a failure and
+        # keeps the last finite state, so no NaN reaches observations, labels or the replay.
+        unstable = ~(jnp.all(jnp.isfinite(new_data.qpos)) & jnp.all(jnp.isfinite(new_data.qvel)))
+        new_data = jax.tree.map(lambda new, old: jnp.where(unstable, old, new), new_data, data)
 
         obj_z = new_data.qpos[idx.object_qpos + 2]
         fell = in_policy & (obj_z < TABLE_TOP_Z)
@@ -251,7 +255,8 @@ class GraspEnv:
         scripted_count = info["scripted_count"] + (in_close | in_lift).astype(jnp.int32)
         lift_done = in_lift & (scripted_count >= cfg.close_steps + cfg.lift_steps)
         success = lift_done & (obj_z > info["object_start"][2] + cfg.success_height)
-        done = fell | lift_done
+        success = success & ~unstable
+        done = fell | lift_done | unstable
         closed = in_close & (scripted_count >= cfg.close_steps)
         next_phase = jnp.where(policy_over, CLOSE, jnp.where(closed, LIFT, phase))
 

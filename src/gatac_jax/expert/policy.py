@@ -2,14 +2,14 @@
 
 Batched and jittable, and usable from any state (so it can label states the learner visited: DAgger). Per env:
 
-1. **Choice** (once per episode; `grasp_id` < 0 means "not chosen yet"): among the object's grasps (world pose from
-   the current object pose), those with a reachable grasp and standoff (IK from the ready pose converges) and at
-   most 90 deg of hand rotation away; of these the nearest by GA-DDPG's hand-point distance (mean L1 distance of
-   the 6 gripper control points). The choice is kept, in the object frame, for the rest of the episode.
+1. **Choice** (once per episode; `grasp_id` < 0 means "not chosen yet"): the grasp nearest by GA-DDPG's
+   hand-point distance (mean L1 distance of the 6 gripper control points) within the best tier of
+   `preferred_grasp`: reachable (IK from the current joints converges for grasp and standoff) and at most 90 deg
+   of hand rotation away; else reachable; else any. The choice is kept, in the object frame, for the episode.
 2. **Reach**: toward the standoff pose 8 cm behind the grasp along its approach axis, paced to arrive at step
-   `reach_steps`. Positions move along an arc around the object (direction slerped about the object's centre,
-   radius interpolated), so a hand on the far side swings around the object rather than through it; orientation
-   follows the geodesic.
+   `reach_steps`, along a straight line in joint space to an IK solution of the standoff (so the joints stay
+   within their limits); where IK finds none, along an arc around the object (direction slerped about the
+   object's centre, radius interpolated), so a hand on the far side swings around the object, not through it.
 3. **Approach**: once the hand is on the approach axis behind the grasp, straight in along it in
    `approach_steps` equal steps; at the grasp, `at_grasp` asks the environment to close.
 
@@ -54,6 +54,13 @@ def hand_point_distance(rot_a, pos_a, rot_b, pos_b) -> jax.Array:
     pa = pos_a + CONTROL_POINTS_ROTZ @ rot_a.T
     pb = pos_b + CONTROL_POINTS_ROTZ @ rot_b.T
     return jnp.mean(jnp.sum(jnp.abs(pa - pb), axis=-1))
+
+
+def preferred_grasp(cost: jax.Array, valid: jax.Array, reachable: jax.Array, small_turn: jax.Array) -> jax.Array:
+    """Index of the grasp to choose among G: the lowest `cost` (G,) within the best tier. Tiers: valid, reachable
+    and within the rotation limit (`small_turn`); else valid and reachable; else valid; padding never."""
+    tier = jnp.where(reachable, jnp.where(small_turn, 0.0, 1.0), 2.0) + 4.0 * ~valid
+    return jnp.argmin(cost + 1e3 * tier).astype(jnp.int32)  # 1e3 m: far above any hand-point distance
 
 
 def _slerp_direction(u: jax.Array, v: jax.Array, t: jax.Array) -> jax.Array:
@@ -128,11 +135,7 @@ class Expert:
 
         standoff = poss - cfg.standoff * rots[:, :, 2]
         reach = jax.vmap(reachable)(rots, poss) & jax.vmap(reachable)(rots, standoff)
-        # Tiers, each far costlier than any hand-point distance: a valid, reachable grasp within max_rotation;
-        # else a valid reachable one; else the nearest valid one; padding never.
-        big = 1e3
-        tier = jnp.where(reach, jnp.where(turn <= cfg.max_rotation, 0.0, 1.0), 2.0) + 4.0 * ~valid
-        return jnp.argmin(cost + big * tier).astype(jnp.int32)
+        return preferred_grasp(cost, valid, reach, turn <= cfg.max_rotation)
 
     # ----------------------------------------------------------------- action
     def ensure_grasps(self, states, grasp_ids: jax.Array) -> jax.Array:

@@ -40,7 +40,10 @@ RESUMABLE_CHANGES = ("updates", "eval_every", "eval_episodes", "checkpoint_every
 class TrainConfig:
     algo: str = "tac"  # bc | ddpg (GA-DDPG) | tac (GA-TAC)
     q: float = 1.5  # Tsallis entropic index (tac)
-    alpha: float = 0.2  # entropy weight (tac; TAC's constant default)
+    # Entropy weight (tac). TAC's constant default is 0.2, for dense locomotion rewards; with this task's sparse
+    # reward (1 per successful episode) 0.2 drove the policy's std to its maximum within two iterations (a
+    # near-uniform exploration that never succeeded), so the default here is 0.01.
+    alpha: float = 0.01
     lam: float = 0.9  # BC weight; the RL term gets 1 - lam (GA-DDPG: 1 - mix_policy_ratio 0.1)
     seed: int = 0
     preset: str = "cpu"  # encoder size (learn/pointnet2.py) and the defaults in PRESET_DEFAULTS

@@ -39,6 +39,13 @@ class Carry:
     iteration: jax.Array  # () int32: iterations completed
 
 
+def _finite_rows(rows: dict[str, jax.Array]) -> jax.Array:
+    """(R,) True where every floating-point field of the row is finite."""
+    ok = [jnp.all(jnp.isfinite(v.reshape(v.shape[0], -1)), axis=1) for v in rows.values()
+          if jnp.issubdtype(v.dtype, jnp.floating)]
+    return jnp.all(jnp.stack(ok), axis=0)
+
+
 def make_act(config: TrainConfig, actor_params: Any, deterministic: bool) -> episodes.ActFn:
     """The acting policy: tanh(mean) when deterministic (evaluation); else a sample from pi (tac), tanh(mean)
     plus clipped Gaussian noise (ddpg), or tanh(mean) (bc: its exploration is the expert's DART and DAgger)."""
@@ -136,6 +143,9 @@ class Trainer:
             dagger_prob=cfg.dagger_prob)
         if cfg.algo == "bc":  # GA-DDPG's BC keeps only successful expert episodes
             mask = mask & (~expert_iteration | rows["success"])
+        # A row with a non-finite number would turn every parameter into NaN at its first update; the env already
+        # ends diverged episodes (`GraspEnv.step`), this keeps any other source out of the buffers too.
+        mask = mask & _finite_rows(rows)
         if cfg.store_groups:  # grouped once here instead of in every update that samples the row
             rows = dict(rows, **agent.grouping_rows(self.agent_config, rows))
 
