@@ -32,8 +32,8 @@ def setup():
 
 def test_expert_lifts_the_box(setup):
     _, _, clean, _ = setup
-    # The expert lifts this box in about half of the episodes (docs/results.md analyses the failures); the test
-    # checks that the whole pipeline (grasp choice, path, close, lift) works, not the rate.
+    # The test checks that the whole pipeline (grasp choice, path, close, lift) works in this short episode, not
+    # the success rate: the gate measures that (docs/results.md).
     assert np.asarray(clean["success"]).sum() >= 2, np.asarray(clean["success"])
     assert not np.asarray(clean["perturbed"]).any()
 
