@@ -170,8 +170,8 @@ class Expert:
         approach_pos = g_pos - jnp.maximum(0.0, -along - step_len) * approach
         # Reach: a fraction 1 / (steps left) of the way to the standoff, interpolated in joint space between the
         # current joints and an IK solution of the standoff found from them (closed-form kinematics). Both ends
-        # lie within the joint limits, and so does every waypoint; a Cartesian path from an arbitrary start drove
-        # joints 4 and 7 into their limits, and the hand stalled short of the standoff.
+        # lie within the joint limits, and so does every waypoint, so the path cannot run a joint into its limit
+        # (stalled hands showed joints 4 or 7 at a limit; docs/results.md has what that fix did and did not show).
         standoff_pos = g_pos - cfg.standoff * approach
         steps_left = jnp.maximum(cfg.reach_steps - state.info["step"], 1).astype(jnp.float32)
         frac = 1.0 / steps_left
