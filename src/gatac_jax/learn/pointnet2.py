@@ -172,8 +172,9 @@ def _layer_indices(layer: SetAbstraction, xyz: jax.Array, valid: jax.Array):
 def group_indices(config: PointNetConfig, xyz: jax.Array, valid: jax.Array) -> Groups:
     """FPS and ball queries of both SA layers for clouds xyz (B, N, 3) with valid (B, N).
 
-    This is most of an encoder pass's cost on a CPU (85 of ~100 ms at B = 128, cpu preset), and an update runs the
-    encoders five times over two sets of clouds (s and s'): the update computes it twice and passes it in."""
+    It costs ~20 ms at B = 128 on a 2-core CPU (cpu preset; 85 ms before the faster FPS and ball query), and an
+    update runs the encoders five times over two sets of clouds (s and s'): so it is computed once per set, or
+    stored with the replay rows (`agent.grouping_rows`), and passed in."""
 
     def one(xyz, valid):
         c1, b1, ok1 = _layer_indices(config.sa1, xyz, valid)
