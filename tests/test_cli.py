@@ -34,6 +34,8 @@ def _gate_main(argv):
     (train.main, ["--camera", "5"], "camera"),
     (train.main, ["--lam", "2"], "lam"),
     (train.main, ["--updates", "0"], "--updates"),
+    (train.main, ["--aux-weight", "-1"], "aux-weight"),
+    (train.main, ["--encoder-lr", "0"], "encoder-lr"),
     (evaluate.main, ["--checkpoint", "x", "--episodes", "0"], "--episodes"),
     (evaluate.main, [], "--checkpoint"),
     (_gate_main, ["--episodes", "0"], "--episodes"),

@@ -36,6 +36,10 @@ def parse_args(argv: list[str]) -> tuple[argparse.Namespace, TrainConfig]:
     p.add_argument("--q", type=float, default=d.q, help=f"Tsallis entropic index, tac only (default {d.q})")
     p.add_argument("--alpha", type=float, default=d.alpha, help=f"entropy weight, tac only (default {d.alpha})")
     p.add_argument("--lam", type=float, default=d.lam, help=f"BC weight; RL gets 1 - lam (default {d.lam})")
+    p.add_argument("--aux-weight", type=float, help="goal-aux loss weight (default: cpu 0.1, paper 1 as GA-DDPG)")
+    p.add_argument("--encoder-lr", type=float, help="Adam learning rate of the PointNet++ encoders (default: cpu "
+                                                    "3e-3, paper 1e-3)")
+    p.add_argument("--head-lr", type=float, help="AdamW learning rate of the MLP heads (default: cpu 9e-4, paper 3e-4)")
     p.add_argument("--seed", type=int, default=d.seed, help=f"PRNG seed (default {d.seed})")
     p.add_argument("--preset", choices=sorted(PRESET_DEFAULTS), default="cpu",
                    help="cpu (default: small encoder, sized for 2 cores) or paper (GA-DDPG's sizes, for a GPU)")
@@ -72,6 +76,7 @@ def parse_args(argv: list[str]) -> tuple[argparse.Namespace, TrainConfig]:
     try:
         config = with_preset(
             args.preset, algo=args.algo, q=args.q, alpha=args.alpha, lam=args.lam, seed=args.seed,
+            aux_weight=args.aux_weight, encoder_lr=args.encoder_lr, head_lr=args.head_lr,
             num_envs=args.num_envs, updates=args.updates, batch_size=args.batch_size,
             updates_per_episode=args.updates_per_episode, replay_capacity=args.replay_capacity,
             store_groups=args.store_groups,

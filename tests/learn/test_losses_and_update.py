@@ -30,6 +30,34 @@ def test_rotz_control_points_lie_on_the_finger_axis():
 def test_unknown_algorithm_is_rejected():
     with pytest.raises(ValueError, match="algo"):
         LossConfig(algo="sac")
+    with pytest.raises(ValueError, match="aux_weight"):
+        LossConfig(aux_weight=-1.0)
+
+
+@pytest.mark.parametrize("algo", ["bc", "tac"])
+def test_aux_weight_scales_only_the_goal_terms(batch, algo):
+    """loss(w) = loss(0) + w * aux for actor and critic; the logged aux metric is the unweighted loss."""
+    config = agent.AgentConfig(preset="cpu")
+    state = agent.init(jax.random.PRNGKey(0), config, NUM_POINTS)
+    key = jax.random.PRNGKey(2)
+    grouped = dict(batch, groups=agent._batch_groups(config, batch, ""),
+                   next_groups=agent._batch_groups(config, batch, "next_"))
+
+    def both(weight):
+        loss_config = LossConfig(algo=algo, aux_weight=weight)
+        actor = losses.actor_loss(state.actor_params, state.critic_params, grouped, key, HYPER, jnp.float32(1.0),
+                                  loss_config, config.actor.apply, config.critic.apply)
+        critic = losses.critic_loss(state.critic_params, state.critic_target, state.actor_params,
+                                    state.actor_target, grouped, key, HYPER, loss_config, config.actor.apply,
+                                    config.critic.apply)
+        return actor, critic
+
+    (a0, am0), (c0, cm0) = both(0.0)
+    (a1, am1), (c1, cm1) = both(0.25)
+    assert float(am1["actor_aux"]) > 0 and float(cm1["critic_aux"]) > 0
+    np.testing.assert_allclose(am1["actor_aux"], am0["actor_aux"], rtol=1e-6)
+    np.testing.assert_allclose(a1, a0 + 0.25 * am1["actor_aux"], rtol=1e-5)
+    np.testing.assert_allclose(c1, c0 + 0.25 * cm1["critic_aux"], rtol=1e-5)
 
 
 @pytest.fixture(scope="module")

@@ -17,6 +17,18 @@ def test_presets_and_derived_counts():
         with_preset("tpu")
 
 
+def test_learning_rates_and_aux_weight_reach_the_agent():
+    cpu, paper = with_preset("cpu").agent_config(), with_preset("paper").agent_config()
+    assert (cpu.encoder_lr, cpu.head_lr, cpu.loss.aux_weight) == (3e-3, 9e-4, 0.1)
+    assert (paper.encoder_lr, paper.head_lr, paper.loss.aux_weight) == (1e-3, 3e-4, 1.0)  # GA-DDPG's
+    mine = with_preset("cpu", aux_weight=0.5, encoder_lr=1e-4, algo="ddpg").agent_config()
+    assert (mine.encoder_lr, mine.loss.aux_weight, mine.loss.algo) == (1e-4, 0.5, "ddpg")
+    with pytest.raises(ValueError, match="aux-weight"):
+        with_preset("cpu", aux_weight=-0.1)
+    with pytest.raises(ValueError, match="lr"):
+        with_preset("cpu", head_lr=0.0)
+
+
 def test_round_trip_and_mismatches():
     config = with_preset("cpu", q=1.2, dagger_steps=(5, 9))
     assert TrainConfig.from_dict(config.to_dict()) == config

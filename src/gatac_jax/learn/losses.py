@@ -1,12 +1,13 @@
 """The one loss module: BC, goal-auxiliary, TD3-style critic and the three algorithms behind one switch.
 
-- `bc`:   actor = BC + goal-aux; critic = goal-aux only (no TD learning).
-- `ddpg`: GA-DDPG. actor = lam*BC + (1-lam)*(-min Q(s, mean)) + aux; critic target
+- `bc`:   actor = BC + w*goal-aux; critic = w*goal-aux only (no TD learning).
+- `ddpg`: GA-DDPG. actor = lam*BC + (1-lam)*(-min Q(s, mean)) + w*aux; critic target
           y = r + gamma (1-d) min Q'(s', pi'(s') + eps), eps zero-mean, clipped (GA-DDPG's is biased negative: not copied).
 - `tac`:  GA-TAC. The RL term becomes alpha*LNQ(s, a~) - min Q(s, a~) on a reparameterised sample a~, and the target
           y = r + gamma (1-d) [min Q'(s', a~') - alpha*LNQ(s', a~')] with a~' ~ pi(.|s') (`tac.md` §6.3).
 q, alpha and lam are traced arrays (`Hyper`), so the update vmaps over a population; the algorithm is static.
-The RL term of the actor is applied every `policy_delay`-th update (TD3); BC and aux every update.
+The RL term of the actor is applied every `policy_delay`-th update (TD3); BC and aux every update. The goal-aux
+weight w is `LossConfig.aux_weight` (GA-DDPG: 1).
 
 Batch layout (leading axis B): points (B, N, 3) hand-frame m, valid (B, N), remaining (B,), action (B, 6),
 expert_action (B, 6), goal (B, 7), reward (B,), terminal (B,), expert (B,) bool (the row has an expert label),
@@ -53,10 +54,15 @@ class LossConfig:
     target_noise: float = 0.1  # ddpg target smoothing std, as a fraction of each action limit
     target_noise_clip: float = 0.25  # ... clipped at this fraction
     policy_delay: int = 2
+    # Weight of the goal-auxiliary losses (actor and critic). GA-DDPG's is 1; the cpu preset's small encoder learns
+    # the BC target faster with 0.1 (`TrainConfig.aux_weight` says what was measured).
+    aux_weight: float = 1.0
 
     def __post_init__(self):
         if self.algo not in ("bc", "ddpg", "tac"):
             raise ValueError(f"algo must be one of bc, ddpg, tac; got {self.algo!r}")
+        if self.aux_weight < 0:
+            raise ValueError(f"aux_weight must be >= 0, got {self.aux_weight}")
 
 
 def masked_mean(x: jax.Array, mask: jax.Array) -> jax.Array:
@@ -111,6 +117,7 @@ def critic_loss(critic_params, critic_target, actor_params, actor_target, batch,
     q1, q2, goal_pred = critic_apply(critic_params, *_obs(batch), batch["action"], groups=groups)
     aux = point_matching(goal_control_points(goal_pred), goal_control_points(batch["goal"]), batch["success"])
     metrics = {"critic_aux": aux, "q1": jnp.mean(q1)}
+    aux = config.aux_weight * aux
     if config.algo == "bc":
         return aux, metrics
 
@@ -149,6 +156,7 @@ def actor_loss(actor_params, critic_params, batch, key, hyper: Hyper, apply_rl: 
                         batch["expert"])
     aux = point_matching(goal_control_points(goal_pred), goal_control_points(batch["goal"]), batch["success"])
     metrics = {"bc": bc, "actor_aux": aux, "log_std": jnp.mean(log_std)}
+    aux = config.aux_weight * aux
     if config.algo == "bc":
         return bc + aux, metrics
 

@@ -24,12 +24,13 @@ PRESET_DEFAULTS: dict[str, dict[str, Any]] = {
     # ~30 minutes on 2 cores (docs/results.md): a small encoder, a 56x56 camera (a quarter of the rays; the cloud
     # is accumulated over steps anyway), 32 envs per iteration and buffers of 20k transitions each.
     # Its replay also stores each cloud's PointNet++ grouping (recomputing it per update cost more than the networks).
+    # Its learning rates are 3x GA-DDPG's and its goal-aux weight a tenth (see TrainConfig.aux_weight).
     "cpu": {"num_envs": 32, "batch_size": 128, "camera": "56x56", "replay_capacity": 20_000, "updates": 3_000,
-            "store_groups": True},
+            "store_groups": True, "aux_weight": 0.1, "encoder_lr": 3e-3, "head_lr": 9e-4},
     # GA-DDPG's scale: its encoder, 112x112 camera, batch 256, 500k-transition buffers, 80k updates.
     # A GPU groups a batch in well under a millisecond, so its 2 x 500k rows do not store the grouping (+37 KB each).
     "paper": {"num_envs": 256, "batch_size": 256, "camera": "112x112", "replay_capacity": 500_000,
-              "updates": 80_000, "store_groups": False},
+              "updates": 80_000, "store_groups": False, "aux_weight": 1.0, "encoder_lr": 1e-3, "head_lr": 3e-4},
 }
 
 # Fields that may change when a run is resumed; every other field must match the checkpoint's.
@@ -45,6 +46,13 @@ class TrainConfig:
     # near-uniform exploration that never succeeded), so the default here is 0.01.
     alpha: float = 0.01
     lam: float = 0.9  # BC weight; the RL term gets 1 - lam (GA-DDPG: 1 - mix_policy_ratio 0.1)
+    # Goal-aux weight (GA-DDPG: 1) and Adam learning rates of the encoders and the MLP heads (GA-DDPG: 1e-3, 3e-4).
+    # The cpu preset uses 0.1, 3e-3 and 9e-4: offline BC on the expert buffer of a default run (15k rows, 3000
+    # updates) reached a held-out point-matching loss of 1.78 cm with them and ~2.0 cm with GA-DDPG's values; the
+    # aux loss (3x the BC loss in size) dominated the small shared encoder's gradient (docs/results.md).
+    aux_weight: float = 0.1
+    encoder_lr: float = 3e-3
+    head_lr: float = 9e-4
     seed: int = 0
     preset: str = "cpu"  # encoder size (learn/pointnet2.py) and the defaults in PRESET_DEFAULTS
     objects: str = "train"  # train (procedural shapes), ycb, or a mesh file / folder
@@ -80,6 +88,8 @@ class TrainConfig:
         need(self.q > 0, f"q must be > 0, got {self.q}")
         need(self.alpha >= 0, f"alpha must be >= 0, got {self.alpha}")
         need(0.0 <= self.lam <= 1.0, f"lam must be in [0, 1], got {self.lam}")
+        need(self.aux_weight >= 0, f"aux-weight must be >= 0, got {self.aux_weight}")
+        need(self.encoder_lr > 0 and self.head_lr > 0, "encoder-lr and head-lr must be > 0")
         for name in ("num_envs", "batch_size", "updates", "replay_capacity", "horizon", "eval_episodes",
                      "object_count", "checkpoint_every"):
             need(getattr(self, name) >= 1, f"--{name.replace('_', '-')} must be >= 1, got {getattr(self, name)}")
@@ -105,7 +115,8 @@ class TrainConfig:
         return EnvConfig(horizon=self.horizon, camera=parse_camera(self.camera))
 
     def agent_config(self) -> AgentConfig:
-        return AgentConfig(preset=self.preset, loss=LossConfig(algo=self.algo))
+        return AgentConfig(preset=self.preset, loss=LossConfig(algo=self.algo, aux_weight=self.aux_weight),
+                           encoder_lr=self.encoder_lr, head_lr=self.head_lr)
 
     def hyper(self) -> Hyper:
         import jax.numpy as jnp
