@@ -2,7 +2,8 @@
 
 Optimisers follow GA-DDPG (`ga_ddpg.md` §5.5): the PointNet encoders use Adam at 1e-3 decayed x0.3 at
 8k/16k/30k/50k/70k/90k updates; the MLP heads use Adam(W) at 3e-4 (eps 1e-5, weight decay 1e-5) decayed x0.5 at
-20k/40k/60k/80k, the critic heads with gradient-norm clipping at 0.5. (GA-DDPG never steps the critic encoder's
+20k/40k/60k/80k, the critic heads with gradient-norm clipping at 0.5. (Those are `AgentConfig`'s defaults and the
+paper preset's; the cpu preset starts at 3x both rates, see `TrainConfig.aux_weight`.) (GA-DDPG never steps the critic encoder's
 schedule, a bug; here both encoders decay.) Targets: the actor heads and the critic's Q1 and goal heads are
 Polyak-averaged with tau = 1e-4 every update; the Q2 head is copied every 3000 updates (GA-DDPG's half-soft /
 half-hard scheme). Encoders have no targets.

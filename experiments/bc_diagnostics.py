@@ -1,0 +1,239 @@
+"""What limits the default run's behaviour cloning: offline studies on the replay buffers of a finished run.
+
+Each study loads the final checkpoint of RUN (its expert buffer holds every expert-iteration transition, up to the
+buffer's capacity), splits the expert rows 80/20 in insertion order (so the held-out rows come from later episodes)
+and reports the BC point-matching loss (m, mean L1 over the 6 control points, as in training) on the held-out rows.
+
+  features  baselines (constant actions) and a 256x256 MLP from summary features of each row (the goal, the
+            cloud's centroid and bounding box, the remaining steps) to the expert action and the goal: how much of
+            the expert's action the goal explains, and how much simple cloud statistics do.
+  offline   the cpu-preset actor trained from scratch on the expert rows alone (BC + weighted goal-aux), then its
+            closed-loop success on the YCB proxies (10 episodes each, deterministic policy).
+  trainer   the trainer's own update (`agent.update` on half-expert / half-online batches, --algo) from scratch on
+            both final buffers, with the run's config, then the same closed-loop success.
+
+Usage (docs/results.md lists what each gave):
+  python experiments/bc_diagnostics.py features RUN
+  python experiments/bc_diagnostics.py offline RUN --aux-weight 0.1 --lr-scale 3 --updates 6000 --eval-at 1500,3000,6000
+  python experiments/bc_diagnostics.py trainer RUN --algo tac --updates 3000
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import time
+
+from gatac_jax.jax_setup import enable_compilation_cache
+
+CHUNK = 250  # updates per compiled scan
+
+
+def load_run(run: str):
+    from gatac_jax.training import checkpoint
+    from gatac_jax.training.trainer import init_carry
+
+    config, _, _ = checkpoint.load_config(run)
+    return config, checkpoint.restore_carry(run, init_carry(config))
+
+
+def expert_rows(carry) -> tuple[dict, int, int]:
+    """(rows as float32/bool device arrays, number of rows, first held-out row)."""
+    import jax.numpy as jnp
+
+    n = int(carry.expert_buffer.size)
+    rows = {k: (v[:n].astype(jnp.float32) if v.dtype == jnp.float16 else v[:n])
+            for k, v in carry.expert_buffer.data.items()}
+    return rows, n, int(0.8 * n)
+
+
+def bc_loss(pred_action, rows):
+    from gatac_jax.learn import losses
+
+    return losses.point_matching(losses.action_control_points(pred_action),
+                                 losses.action_control_points(rows["expert_action"]), rows["expert"])
+
+
+def goal_loss(pred_goal, rows):
+    from gatac_jax.learn import losses
+
+    return losses.point_matching(losses.goal_control_points(pred_goal), losses.goal_control_points(rows["goal"]),
+                                 rows["success"])
+
+
+def study_features(args) -> None:
+    import flax.linen as nn
+    import jax
+    import jax.numpy as jnp
+    import optax
+
+    from gatac_jax.learn.networks import normalise_goal, squash
+
+    _, carry = load_run(args.run)
+    rows, n, split = expert_rows(carry)
+    test = {k: v[split:] for k, v in rows.items()}
+    mean_action = jnp.mean(rows["expert_action"][:split], axis=0)
+    print(f"{n} expert rows, {n - split} held out")
+    print(f"constant action (training mean): held-out BC {float(bc_loss(jnp.broadcast_to(mean_action, test['expert_action'].shape), test)):.4f} m")
+    print(f"zero action:                     held-out BC {float(bc_loss(jnp.zeros_like(test['expert_action']), test)):.4f} m")
+
+    valid = rows["valid"]
+    count = jnp.maximum(jnp.sum(valid, axis=1, keepdims=True), 1)
+    centroid = jnp.sum(rows["points"] * valid[..., None], axis=1) / count
+    low = jnp.min(jnp.where(valid[..., None], rows["points"], 1e3), axis=1)
+    high = jnp.max(jnp.where(valid[..., None], rows["points"], -1e3), axis=1)
+    remaining = rows["remaining"][:, None]
+    inputs = {"remaining": [remaining], "goal + remaining": [rows["goal"], remaining],
+              "centroid + bbox + remaining": [centroid, low, high, remaining],
+              "goal + centroid + bbox + remaining": [rows["goal"], centroid, low, high, remaining]}
+
+    class Mlp(nn.Module):
+        @nn.compact
+        def __call__(self, x):
+            for width in (256, 256):
+                x = nn.relu(nn.Dense(width)(x))
+            return squash(nn.Dense(6)(x)), normalise_goal(nn.Dense(7)(x))
+
+    model, opt = Mlp(), optax.adam(1e-3)
+    for name, parts in inputs.items():
+        x = jnp.concatenate(parts, axis=1)
+        x = (x - x[:split].mean(0)) / (x[:split].std(0) + 1e-6)  # standardised on the training rows
+
+        def loss(params, idx):
+            action, goal = model.apply(params, x[idx])
+            sub = {k: v[idx] for k, v in rows.items()}
+            bc, aux = bc_loss(action, sub), goal_loss(goal, sub)
+            return bc + aux, (bc, aux)
+
+        @jax.jit
+        def fit(params, state, key):
+            def one(carry, k):
+                params, state = carry
+                grads = jax.grad(lambda p: loss(p, jax.random.randint(k, (256,), 0, split))[0])(params)
+                updates, state = opt.update(grads, state, params)
+                return (optax.apply_updates(params, updates), state), None
+
+            return jax.lax.scan(one, (params, state), jax.random.split(key, args.updates))[0]
+
+        params = model.init(jax.random.PRNGKey(0), x[:1])
+        params, _ = fit(params, opt.init(params), jax.random.PRNGKey(1))
+        bc, aux = loss(params, jnp.arange(split, n))[1]
+        print(f"MLP on {name:36s} held-out BC {float(bc):.4f} m, goal {float(aux):.4f} m")
+
+
+def closed_loop(config, actor_params) -> str:
+    import numpy as np
+
+    from gatac_jax.objects import ycb
+    from gatac_jax.training.trainer import PolicyEvaluator
+
+    if not hasattr(closed_loop, "evaluator"):  # one compiled evaluation per process
+        closed_loop.evaluator = PolicyEvaluator(dataclasses.replace(config, seed=0), ycb.proxies())
+    success = closed_loop.evaluator.run(actor_params, 10, seed=1000)["success"]
+    return f"YCB {success.mean():.3f} {np.round(success, 1).tolist()}"
+
+
+def study_offline(args) -> None:
+    import jax
+    import jax.numpy as jnp
+    import optax
+
+    from gatac_jax.learn.networks import Actor, squash
+    from gatac_jax.learn.pointnet2 import PRESETS
+
+    config, carry = load_run(args.run)
+    rows, n, split = expert_rows(carry)
+    print(f"run's own actor: {closed_loop(config, carry.agent.actor_params)}", flush=True)
+    actor = Actor(PRESETS[config.preset])
+    params = actor.init(jax.random.PRNGKey(0), rows["points"][:1], rows["valid"][:1], rows["remaining"][:1])
+    labels = {"params": {k: jax.tree.map(lambda _, k=k: "encoder" if k == "encoder" else "head", v)
+                         for k, v in params["params"].items()}}
+    opt = optax.multi_transform({"encoder": optax.adam(1e-3 * args.lr_scale),
+                                 "head": optax.adamw(3e-4 * args.lr_scale, eps=1e-5, weight_decay=1e-5)}, labels)
+
+    def loss(params, batch):
+        mean, _, goal = actor.apply(params, batch["points"], batch["valid"], batch["remaining"])
+        bc = bc_loss(squash(mean), batch)
+        return bc + args.aux_weight * goal_loss(goal, batch), bc
+
+    @jax.jit
+    def chunk(params, state, key):
+        def one(carry, k):
+            params, state = carry
+            idx = jax.random.randint(k, (config.batch_size,), 0, split)
+            (_, bc), grads = jax.value_and_grad(loss, has_aux=True)(params, {f: v[idx] for f, v in rows.items()})
+            updates, state = opt.update(grads, state, params)
+            return (optax.apply_updates(params, updates), state), bc
+
+        (params, state), bc = jax.lax.scan(one, (params, state), jax.random.split(key, CHUNK))
+        return params, state, jnp.mean(bc)
+
+    def held_out(params):
+        total = 0.0
+        for lo in range(split, n, 512):
+            hi = min(lo + 512, n)
+            total += float(loss(params, {f: v[lo:hi] for f, v in rows.items()})[1]) * (hi - lo)
+        return total / (n - split)
+
+    state, t0 = opt.init(params), time.perf_counter()
+    for i in range(args.updates // CHUNK):
+        params, state, bc = chunk(params, state, jax.random.fold_in(jax.random.PRNGKey(1), i))
+        done = (i + 1) * CHUNK
+        if done in args.eval_at:
+            print(f"aux {args.aux_weight:g}, lr x{args.lr_scale:g}, {done} updates: batch BC {float(bc):.4f} m, "
+                  f"held-out BC {held_out(params):.4f} m, {closed_loop(config, params)} "
+                  f"({time.perf_counter() - t0:.0f} s)", flush=True)
+
+
+def study_trainer(args) -> None:
+    import jax
+    import jax.numpy as jnp
+
+    from gatac_jax.learn import agent, replay
+
+    config, carry = load_run(args.run)
+    config = dataclasses.replace(config, algo=args.algo)
+    agent_config, hyper = config.agent_config(), config.hyper()
+    expert, online = carry.expert_buffer, carry.online_buffer
+    state = agent.init(jax.random.PRNGKey(7), agent_config, expert.data["points"].shape[1])
+
+    @jax.jit
+    def chunk(state, key):
+        def one(state, k):
+            k_sample, k_update = jax.random.split(k)
+            batch = replay.sample_mixture(expert, online, k_sample, config.batch_size)
+            return agent.update(agent_config, state, batch, k_update, hyper)
+
+        state, metrics = jax.lax.scan(one, state, jax.random.split(key, CHUNK))
+        return state, jax.tree.map(jnp.mean, metrics)
+
+    t0 = time.perf_counter()
+    for i in range(args.updates // CHUNK):
+        state, metrics = chunk(state, jax.random.fold_in(jax.random.PRNGKey(3), i))
+        done = (i + 1) * CHUNK
+        if done in args.eval_at:
+            print(f"{args.algo}, {done} updates: batch BC {float(metrics['bc']):.4f} m, q1 {float(metrics['q1']):.3f}, "
+                  f"{closed_loop(config, state.actor_params)} ({time.perf_counter() - t0:.0f} s)", flush=True)
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("study", choices=("features", "offline", "trainer"))
+    p.add_argument("run", help="a run folder with a checkpoint (python -m gatac_jax.train --out RUN)")
+    p.add_argument("--updates", type=int, default=None, help="updates (features: 4000 MLP steps; else 3000)")
+    p.add_argument("--eval-at", default=None, help="comma-separated update counts to report (default: every 1000)")
+    p.add_argument("--aux-weight", type=float, default=1.0, help="offline: goal-aux weight")
+    p.add_argument("--lr-scale", type=float, default=1.0, help="offline: learning rates x GA-DDPG's 1e-3 / 3e-4")
+    p.add_argument("--algo", default="tac", choices=("bc", "ddpg", "tac"), help="trainer: the loss")
+    args = p.parse_args()
+    args.updates = args.updates or (4000 if args.study == "features" else 3000)
+    if args.study != "features" and args.updates < CHUNK:
+        p.error(f"--updates must be >= {CHUNK}")
+    args.eval_at = ({int(x) for x in args.eval_at.split(",")} if args.eval_at
+                    else set(range(1000, args.updates + 1, 1000)) | {args.updates // CHUNK * CHUNK})
+    enable_compilation_cache()
+    {"features": study_features, "offline": study_offline, "trainer": study_trainer}[args.study](args)
+
+
+if __name__ == "__main__":
+    main()
