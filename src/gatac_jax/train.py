@@ -48,8 +48,9 @@ def parse_args(argv: list[str]) -> tuple[argparse.Namespace, TrainConfig]:
     p.add_argument("--updates", type=int, help=f"gradient updates in all (default: cpu {cpu['updates']}, "
                                                f"paper {PRESET_DEFAULTS['paper']['updates']})")
     p.add_argument("--batch-size", type=int, help="transitions per update (default: cpu 128, paper 256)")
-    p.add_argument("--updates-per-episode", type=float, default=d.updates_per_episode,
-                   help="gradient updates per collected episode (default GA-DDPG's 20 per 7 = 2.857)")
+    p.add_argument("--updates-per-episode", type=float,
+                   help="gradient updates per collected episode (default: cpu 40 per 7 = 5.714, paper GA-DDPG's 20 "
+                        "per 7 = 2.857)")
     p.add_argument("--replay-capacity", type=int, help="transitions per buffer (default: cpu 20000, paper 500000)")
     p.add_argument("--store-groups", action=argparse.BooleanOptionalAction, default=None,
                    help="store each cloud's PointNet++ grouping with its replay row (default: cpu yes, paper no)")

@@ -12,6 +12,7 @@ def test_presets_and_derived_counts():
     assert (cpu.num_envs, cpu.camera, cpu.preset) == (32, "56x56", "cpu")
     assert (paper.num_envs, paper.camera, paper.batch_size, paper.preset) == (7, "112x112", 256, "paper")
     assert paper.updates_per_iteration == 20  # GA-DDPG: 20 updates per 7 episodes
+    assert (cpu.updates, cpu.updates_per_iteration, cpu.iterations) == (6000, 183, 34)  # twice GA-DDPG's ratio
     assert cpu.iterations == cpu.warmup_iterations + -(-cpu.updates // cpu.updates_per_iteration)
     with pytest.raises(ValueError, match="preset"):
         with_preset("tpu")

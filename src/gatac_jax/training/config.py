@@ -24,13 +24,18 @@ PRESET_DEFAULTS: dict[str, dict[str, Any]] = {
     # ~30 minutes on 2 cores (docs/results.md): a small encoder, a 56x56 camera (a quarter of the rays; the cloud
     # is accumulated over steps anyway), 32 envs per iteration and buffers of 20k transitions each.
     # Its replay also stores each cloud's PointNet++ grouping (recomputing it per update cost more than the networks).
-    # Its learning rates are 3x GA-DDPG's and its goal-aux weight a tenth (see TrainConfig.aux_weight).
-    "cpu": {"num_envs": 32, "batch_size": 128, "camera": "56x56", "replay_capacity": 20_000, "updates": 3_000,
-            "store_groups": True, "aux_weight": 0.1, "encoder_lr": 3e-3, "head_lr": 9e-4},
+    # Its learning rates are 3x GA-DDPG's and its goal-aux weight a tenth (see TrainConfig.aux_weight). It runs
+    # twice GA-DDPG's updates per episode (40 per 7), 6000 in 34 iterations: 8.6 % YCB success in 24 min against
+    # 4.6 % in 20 min with GA-DDPG's ratio and 3000 updates (docs/results.md); the rollouts, not the updates, are
+    # most of a CPU iteration.
+    "cpu": {"num_envs": 32, "batch_size": 128, "camera": "56x56", "replay_capacity": 20_000, "updates": 6_000,
+            "updates_per_episode": 40 / 7, "store_groups": True, "aux_weight": 0.1, "encoder_lr": 3e-3,
+            "head_lr": 9e-4},
     # GA-DDPG's scale: its encoder, 112x112 camera, batch 256, 500k-transition buffers, 80k updates.
     # A GPU groups a batch in well under a millisecond, so its 2 x 500k rows do not store the grouping (+37 KB each).
     "paper": {"num_envs": 256, "batch_size": 256, "camera": "112x112", "replay_capacity": 500_000,
-              "updates": 80_000, "store_groups": False, "aux_weight": 1.0, "encoder_lr": 1e-3, "head_lr": 3e-4},
+              "updates": 80_000, "updates_per_episode": 20 / 7, "store_groups": False, "aux_weight": 1.0,
+              "encoder_lr": 1e-3, "head_lr": 3e-4},
 }
 
 # Fields that may change when a run is resumed; every other field must match the checkpoint's.
@@ -61,7 +66,7 @@ class TrainConfig:
     eval_objects: str = "ycb"
     num_envs: int = 32  # envs per rollout iteration (one episode each)
     batch_size: int = 128  # transitions per update: half expert buffer, half online buffer
-    updates: int = 3_000  # gradient updates in all (the run's length)
+    updates: int = 6_000  # gradient updates in all (the run's length)
     updates_per_episode: float = 20 / 7  # GA-DDPG: 20 updates per iteration of 7 one-episode workers
     replay_capacity: int = 20_000  # transitions per buffer (expert and online)
     store_groups: bool = True  # rows keep both clouds' PointNet++ grouping (`replay.group_spec`), computed once
