@@ -7,8 +7,8 @@ and reports the BC point-matching loss (m, mean L1 over the 6 control points, as
   features  baselines (constant actions) and a 256x256 MLP from summary features of each row (the goal, the
             cloud's centroid and bounding box, the remaining steps) to the expert action and the goal: how much of
             the expert's action the goal explains, and how much simple cloud statistics do.
-  offline   the cpu-preset actor trained from scratch on the expert rows alone (BC + weighted goal-aux), then its
-            closed-loop success on the YCB proxies (10 episodes each, deterministic policy).
+  offline   the cpu-preset actor trained from scratch on the expert rows alone (BC + weighted goal-aux, the agent's
+            optimiser with its rates scaled), then its closed-loop success on the YCB proxies (10 episodes each, deterministic policy).
   trainer   the trainer's own update (`agent.update` on half-expert / half-online batches, --algo) from scratch on
             both final buffers, with the run's config, then the same closed-loop success.
 
@@ -138,6 +138,7 @@ def study_offline(args) -> None:
     import jax.numpy as jnp
     import optax
 
+    from gatac_jax.learn import agent
     from gatac_jax.learn.networks import Actor, squash
     from gatac_jax.learn.pointnet2 import PRESETS
 
@@ -146,10 +147,9 @@ def study_offline(args) -> None:
     print(f"run's own actor: {closed_loop(config, carry.agent.actor_params)}", flush=True)
     actor = Actor(PRESETS[config.preset])
     params = actor.init(jax.random.PRNGKey(0), rows["points"][:1], rows["valid"][:1], rows["remaining"][:1])
-    labels = {"params": {k: jax.tree.map(lambda _, k=k: "encoder" if k == "encoder" else "head", v)
-                         for k, v in params["params"].items()}}
-    opt = optax.multi_transform({"encoder": optax.adam(1e-3 * args.lr_scale),
-                                 "head": optax.adamw(3e-4 * args.lr_scale, eps=1e-5, weight_decay=1e-5)}, labels)
+    defaults = agent.AgentConfig()  # GA-DDPG's rates, scaled
+    opt = agent.optimizer(dataclasses.replace(defaults, encoder_lr=defaults.encoder_lr * args.lr_scale,
+                                              head_lr=defaults.head_lr * args.lr_scale))
 
     def loss(params, batch):
         mean, _, goal = actor.apply(params, batch["points"], batch["valid"], batch["remaining"])

@@ -2,9 +2,9 @@
 
 Optimisers follow GA-DDPG (`ga_ddpg.md` §5.5): the PointNet encoders use Adam at 1e-3 decayed x0.3 at
 8k/16k/30k/50k/70k/90k updates; the MLP heads use Adam(W) at 3e-4 (eps 1e-5, weight decay 1e-5) decayed x0.5 at
-20k/40k/60k/80k, the critic heads with gradient-norm clipping at 0.5. (Those are `AgentConfig`'s defaults and the
-paper preset's; the cpu preset starts at 3x both rates, see `TrainConfig.aux_weight`.) (GA-DDPG never steps the critic encoder's
-schedule, a bug; here both encoders decay.) Targets: the actor heads and the critic's Q1 and goal heads are
+20k/40k/60k/80k, the critic heads with gradient-norm clipping at 0.5 (the rates are `AgentConfig`'s defaults and
+the paper preset's; the cpu preset starts at 3x both, see `TrainConfig.aux_weight`). GA-DDPG never steps the critic
+encoder's schedule, a bug; here both encoders decay. Targets: the actor heads and the critic's Q1 and goal heads are
 Polyak-averaged with tau = 1e-4 every update; the Q2 head is copied every 3000 updates (GA-DDPG's half-soft /
 half-hard scheme). Encoders have no targets.
 """
@@ -59,7 +59,8 @@ class TrainState:
     step: jax.Array
 
 
-def _optimizer(config: AgentConfig, clip: float | None) -> optax.GradientTransformation:
+def optimizer(config: AgentConfig, clip: float | None = None) -> optax.GradientTransformation:
+    """The optimiser of one network (see the module docstring); `clip`: global gradient-norm clip of its heads."""
     encoder_lr = optax.piecewise_constant_schedule(
         config.encoder_lr, {b: 0.3 for b in (8_000, 16_000, 30_000, 50_000, 70_000, 90_000)})
     head_lr = optax.piecewise_constant_schedule(config.head_lr, {b: 0.5 for b in (20_000, 40_000, 60_000, 80_000)})
@@ -87,8 +88,8 @@ def init(key: jax.Array, config: AgentConfig, num_points: int) -> TrainState:
         critic_params=critic_params,
         actor_target=actor_params,
         critic_target=critic_params,
-        actor_opt=_optimizer(config, None).init(actor_params),
-        critic_opt=_optimizer(config, config.critic_grad_clip).init(critic_params),
+        actor_opt=optimizer(config).init(actor_params),
+        critic_opt=optimizer(config, config.critic_grad_clip).init(critic_params),
         step=jnp.zeros((), jnp.int32),
     )
 
@@ -146,9 +147,9 @@ def update(config: AgentConfig, state: TrainState, batch: dict[str, jax.Array], 
         state.actor_params, state.critic_params, batch, k_actor, hyper, apply_rl, config.loss, actor_apply,
         critic_apply)
 
-    c_updates, critic_opt = _optimizer(config, config.critic_grad_clip).update(
+    c_updates, critic_opt = optimizer(config, config.critic_grad_clip).update(
         c_grads, state.critic_opt, state.critic_params)
-    a_updates, actor_opt = _optimizer(config, None).update(a_grads, state.actor_opt, state.actor_params)
+    a_updates, actor_opt = optimizer(config).update(a_grads, state.actor_opt, state.actor_params)
     critic_params = optax.apply_updates(state.critic_params, c_updates)
     actor_params = optax.apply_updates(state.actor_params, a_updates)
     actor_target, critic_target = _update_targets(config, state, actor_params, critic_params, step)
