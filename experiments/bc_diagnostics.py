@@ -4,7 +4,7 @@ Each study loads the final checkpoint of RUN (its expert buffer holds every expe
 buffer's capacity), splits the expert rows 80/20 in insertion order (so the held-out rows come from later episodes)
 and reports the BC point-matching loss (m, mean L1 over the 6 control points, as in training) on the held-out rows.
 
-  features  baselines (constant actions) and a 256x256 MLP from summary features of each row (the goal, the
+  features  the run's own actor, baselines (constant actions) and a 256x256 MLP from summary features of each row (the goal, the
             cloud's centroid and bounding box, the remaining steps) to the expert action and the goal: how much of
             the expert's action the goal explains, and how much simple cloud statistics do.
   offline   the cpu-preset actor trained from scratch on the expert rows alone (BC + weighted goal-aux, the agent's
@@ -69,11 +69,14 @@ def study_features(args) -> None:
 
     from gatac_jax.learn.networks import normalise_goal, squash
 
-    _, carry = load_run(args.run)
+    config, carry = load_run(args.run)
     rows, n, split = expert_rows(carry)
     test = {k: v[split:] for k, v in rows.items()}
     mean_action = jnp.mean(rows["expert_action"][:split], axis=0)
     print(f"{n} expert rows, {n - split} held out")
+    own = config.agent_config().actor.apply(carry.agent.actor_params, test["points"], test["valid"],
+                                            test["remaining"])[0]
+    print(f"the run's own actor (trained on these rows too): BC {float(bc_loss(squash(own), test)):.4f} m")
     print(f"constant action (training mean): held-out BC {float(bc_loss(jnp.broadcast_to(mean_action, test['expert_action'].shape), test)):.4f} m")
     print(f"zero action:                     held-out BC {float(bc_loss(jnp.zeros_like(test['expert_action']), test)):.4f} m")
 
