@@ -49,11 +49,24 @@ def parse_args(argv: list[str]) -> tuple[argparse.Namespace, TrainConfig]:
                                                f"paper {PRESET_DEFAULTS['paper']['updates']})")
     p.add_argument("--batch-size", type=int, help="transitions per update (default: cpu 128, paper 256)")
     p.add_argument("--updates-per-episode", type=float,
-                   help="gradient updates per collected episode (default: cpu 40 per 7 = 5.714, paper GA-DDPG's 20 "
+                   help="gradient updates per collected episode (default: cpu 30 per 7 = 4.286, paper GA-DDPG's 20 "
                         "per 7 = 2.857)")
-    p.add_argument("--replay-capacity", type=int, help="transitions per buffer (default: cpu 20000, paper 500000)")
+    p.add_argument("--replay-capacity", type=int, help="transitions per buffer (default: cpu 30000, paper 500000)")
     p.add_argument("--store-groups", action=argparse.BooleanOptionalAction, default=None,
                    help="store each cloud's PointNet++ grouping with its replay row (default: cpu yes, paper no)")
+    p.add_argument("--expert-ratio", type=float,
+                   help=f"probability that an iteration is an expert (DART) iteration (default {d.expert_ratio})")
+    p.add_argument("--dagger-steps", type=int, nargs=2, metavar=("START", "STOP"),
+                   help=f"policy steps [START, STOP) whose states may get the expert's label (default "
+                        f"{d.dagger_steps[0]} {d.dagger_steps[1]}, GA-DDPG's)")
+    p.add_argument("--dagger-prob", type=float,
+                   help=f"probability that a step in the DAgger window is labelled (default {d.dagger_prob})")
+    p.add_argument("--label-expert-init", action=argparse.BooleanOptionalAction,
+                   help="policy iterations: label the expert-acted first steps too (default: no, as GA-DDPG)")
+    p.add_argument("--replan-candidates", type=int,
+                   help="label the learner's steps toward the grasp the expert would choose at the visited state, "
+                        "among this many nearest (GA-DDPG's DAgger replans); 0: toward the episode's first choice "
+                        f"(default {d.replan_candidates})")
     p.add_argument("--objects", default=d.objects, help="train (procedural shapes; default), ycb, or a mesh "
                                                         "file / folder (needs --scale)")
     p.add_argument("--scale", type=float, default=None, help="mesh units -> metres, for mesh paths")
@@ -80,7 +93,9 @@ def parse_args(argv: list[str]) -> tuple[argparse.Namespace, TrainConfig]:
             aux_weight=args.aux_weight, encoder_lr=args.encoder_lr, head_lr=args.head_lr,
             num_envs=args.num_envs, updates=args.updates, batch_size=args.batch_size,
             updates_per_episode=args.updates_per_episode, replay_capacity=args.replay_capacity,
-            store_groups=args.store_groups,
+            store_groups=args.store_groups, expert_ratio=args.expert_ratio,
+            dagger_steps=tuple(args.dagger_steps) if args.dagger_steps else None, dagger_prob=args.dagger_prob,
+            label_expert_init=args.label_expert_init, replan_candidates=args.replan_candidates,
             objects=args.objects, scale=args.scale, object_count=args.object_count,
             eval_objects=args.eval_objects, camera=args.camera, horizon=args.horizon, eval_every=args.eval_every,
             eval_episodes=args.eval_episodes, checkpoint_every=args.checkpoint_every)

@@ -1,4 +1,5 @@
-"""The expert inside the compiled batched env: limits, goals, DART flags, DAgger labels, and a box lifted."""
+"""The expert inside the compiled batched env: limits, goals, DART flags, DAgger labels (also replanned from the
+visited state), and a box lifted."""
 
 import jax
 import jax.numpy as jnp
@@ -8,9 +9,11 @@ import pytest
 from gatac_jax.config import EnvConfig
 from gatac_jax.env.grasp import GraspEnv
 from gatac_jax.expert import grasps
-from gatac_jax.expert.policy import Expert, ExpertConfig
+from gatac_jax.expert.policy import Expert, ExpertConfig, hand_point_distance
 from gatac_jax.expert.rollout import DartConfig, expert_episodes
-from gatac_jax.sim import objects
+from gatac_jax.learn.losses import CONTROL_POINTS_ROTZ, goal_control_points
+from gatac_jax.sim import control, objects
+from gatac_jax.training.episodes import training_episodes
 from gatac_jax.sim.camera import CameraConfig
 
 BATCH = 6
@@ -100,3 +103,55 @@ def test_grasp_choice_prefers_reachable_then_small_turns_over_distance():
     assert int(preferred_grasp(cost, valid, reachable, small_turn)) == 2  # the nearest of the best tier
     assert int(preferred_grasp(cost, valid, reachable, jnp.zeros(5, bool))) == 1  # no small turn: reachable
     assert int(preferred_grasp(cost, valid, jnp.zeros(5, bool), small_turn)) == 0  # none reachable: nearest
+
+
+def test_a_choice_among_the_nearest_candidates_is_one_of_them_and_agrees_with_the_full_choice(setup):
+    env, expert, _, _ = setup
+    states = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(11), BATCH), jnp.zeros(BATCH, jnp.int32))
+    k = 4
+
+    def costs(state):  # (G,) hand-point distance from the hand to every grasp
+        rots, poss = expert._world_grasps(state)
+        hand_pos, hand_rot = control.hand_pose(state.data, env.index)
+        return jax.vmap(lambda r, p: hand_point_distance(hand_rot, hand_pos, r, p))(rots, poss)
+
+    full, near, cost = jax.jit(lambda s: (jax.vmap(expert.choose)(s), expert.replan(s, k), jax.vmap(costs)(s)))(
+        states)
+    for b in range(BATCH):
+        nearest = set(np.argsort(np.asarray(cost[b]))[:k].tolist())
+        assert int(near[b]) in nearest
+        if int(full[b]) in nearest:  # the full choice's tiers are the same among the candidates
+            assert int(near[b]) == int(full[b])
+
+
+def test_replanned_dagger_labels_follow_the_visited_state(setup):
+    """A learner that slides and turns the hand away from the first choice: with `replan_candidates` the labels
+    (and goals) of its steps are toward the grasp chosen again at each visited state, which is nearer to the hand
+    than the episode's first choice; at the first step, from the same state, both agree. The executed actions
+    do not depend on the labels, so the two runs visit the same states."""
+    env, expert, _, _ = setup
+    drift = jnp.array([0.0, 0.03, 0.0, 0.0, 0.0, 0.3])
+    keys = jax.random.split(jax.random.PRNGKey(5), BATCH)
+
+    def run(candidates):
+        fn = jax.jit(lambda keys: training_episodes(
+            env, expert, lambda obs, key: jnp.broadcast_to(drift, (BATCH, 6)), keys, jnp.zeros(BATCH, jnp.int32),
+            jnp.array(False), expert_init_max=0, dagger_steps=(0, CONFIG.horizon), dagger_prob=1.0,
+            replan_candidates=candidates))
+        return fn(keys)
+
+    (fixed, mask, _), (replanned, _, _) = run(0), run(8)
+    np.testing.assert_array_equal(np.asarray(fixed["points"]), np.asarray(replanned["points"]))
+    mask = np.asarray(mask)
+    assert np.asarray(fixed["expert"])[mask].all()  # every learner step is labelled (window 0..horizon, p = 1)
+    goal_fixed, goal_replanned = np.asarray(fixed["goal"]), np.asarray(replanned["goal"])
+    np.testing.assert_allclose(goal_replanned[:BATCH], goal_fixed[:BATCH], atol=1e-5)  # step 0: same state
+
+    def hand_distance(goal):  # GA-DDPG's hand-point distance between the hand (identity) and the goal pose
+        return np.asarray(jnp.mean(jnp.sum(jnp.abs(goal_control_points(jnp.asarray(goal)) - CONTROL_POINTS_ROTZ),
+                                           axis=-1), axis=-1))
+
+    moved = np.abs(goal_replanned - goal_fixed).max(axis=1) > 1e-3
+    assert moved[mask].any()
+    assert hand_distance(goal_replanned[mask]).mean() < hand_distance(goal_fixed[mask]).mean()
+    assert np.isfinite(np.asarray(replanned["expert_action"])[mask]).all()

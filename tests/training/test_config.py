@@ -12,7 +12,7 @@ def test_presets_and_derived_counts():
     assert (cpu.num_envs, cpu.camera, cpu.preset) == (32, "56x56", "cpu")
     assert (paper.num_envs, paper.camera, paper.batch_size, paper.preset) == (7, "112x112", 256, "paper")
     assert paper.updates_per_iteration == 20  # GA-DDPG: 20 updates per 7 episodes
-    assert (cpu.updates, cpu.updates_per_iteration, cpu.iterations) == (6000, 183, 34)  # twice GA-DDPG's ratio
+    assert (cpu.updates, cpu.updates_per_iteration, cpu.iterations) == (6500, 137, 49)  # 1.5x GA-DDPG's ratio
     assert cpu.iterations == cpu.warmup_iterations + -(-cpu.updates // cpu.updates_per_iteration)
     with pytest.raises(ValueError, match="preset"):
         with_preset("tpu")
@@ -38,6 +38,11 @@ def test_round_trip_and_mismatches():
         "q: 1.2 != 2.0", "seed: 0 != 4"]
     with pytest.raises(ValueError, match="unknown config fields"):
         TrainConfig.from_dict({**config.to_dict(), "gamma": 0.9})
+    # A checkpoint's config from before a field existed loads with that field's default (GA-DDPG's behaviour).
+    older = {k: v for k, v in config.to_dict().items() if k not in ("label_expert_init", "replan_candidates")}
+    assert TrainConfig.from_dict(older) == config
+    with pytest.raises(ValueError, match="dagger-steps"):
+        with_preset("cpu", dagger_steps=(9, 3))
 
 
 def test_the_terminal_row_is_the_last_step_that_executed_an_action():

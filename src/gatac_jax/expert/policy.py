@@ -5,7 +5,8 @@ Batched and jittable, and usable from any state (so it can label states the lear
 1. **Choice** (once per episode; `grasp_id` < 0 means "not chosen yet"): the grasp nearest by GA-DDPG's
    hand-point distance (mean L1 distance of the 6 gripper control points) within the best tier of
    `preferred_grasp`: reachable (IK from the current joints converges for grasp and standoff) and at most 90 deg
-   of hand rotation away; else reachable; else any. The choice is kept, in the object frame, for the episode.
+   of hand rotation away; else reachable; else any. The choice is kept, in the object frame, for the episode;
+   `replan` chooses again from a visited state (for DAgger labels).
 2. **Reach**: toward the standoff pose 8 cm behind the grasp along its approach axis, paced to arrive at step
    `reach_steps`, along a straight line in joint space to an IK solution of the standoff (so the joints stay
    within their limits); where IK finds none, along an arc around the object (direction slerped about the
@@ -116,14 +117,22 @@ class Expert:
             local = local[grasp_id]
         return obj_rot @ local[..., :3, :3], obj_pos + local[..., :3, 3] @ obj_rot.T
 
-    def choose(self, state) -> jax.Array:
-        """Index of the grasp to pursue from `state` (see the module docstring)."""
+    def choose(self, state, candidates: int | None = None) -> jax.Array:
+        """Index of the grasp to pursue from `state` (see the module docstring).
+
+        `candidates`: check reachability (2 IK solves each) for only that many grasps, the nearest valid ones by
+        hand-point distance, and choose among them; for choosing again at every step (`replan`), where all G
+        would cost 2 G solves per env and step."""
         cfg, env = self.config, self.env
         rots, poss = self._world_grasps(state)
         hand_pos, hand_rot = control.hand_pose(state.data, env.index)
         valid = self.grasp_valid[state.info["object_id"]]
-        turn = jax.vmap(lambda r: geometry.rotation_angle(hand_rot, r))(rots)
         cost = jax.vmap(lambda r, p: hand_point_distance(hand_rot, hand_pos, r, p))(rots, poss)
+        order = None
+        if candidates is not None and candidates < cost.shape[0]:
+            order = jnp.argsort(cost + 1e3 * ~valid)[:candidates]  # 1e3 m: padding and invalid grasps last
+            rots, poss, cost, valid = rots[order], poss[order], cost[order], valid[order]
+        turn = jax.vmap(lambda r: geometry.rotation_angle(hand_rot, r))(rots)
 
         q_now = state.data.qpos[jnp.asarray(env.index.arm_qpos)]
 
@@ -135,7 +144,15 @@ class Expert:
 
         standoff = poss - cfg.standoff * rots[:, :, 2]
         reach = jax.vmap(reachable)(rots, poss) & jax.vmap(reachable)(rots, standoff)
-        return preferred_grasp(cost, valid, reach, turn <= cfg.max_rotation)
+        best = preferred_grasp(cost, valid, reach, turn <= cfg.max_rotation)
+        return best if order is None else order[best].astype(jnp.int32)
+
+    def replan(self, states, candidates: int = 8) -> jax.Array:
+        """Batch-level: the grasp (B,) each env would choose now, among its `candidates` nearest valid grasps.
+
+        What GA-DDPG's DAgger label asks of OMG: a plan from the visited state, whose goal-set projection picks
+        the goal again from there, instead of the grasp chosen at the episode's start."""
+        return jax.vmap(lambda s: self.choose(s, candidates))(states)
 
     # ----------------------------------------------------------------- action
     def ensure_grasps(self, states, grasp_ids: jax.Array) -> jax.Array:

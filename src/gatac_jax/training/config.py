@@ -22,14 +22,15 @@ ALGOS = ("bc", "ddpg", "tac")
 # Per-preset defaults: what differs between a 2-core CPU run and the paper's scale.
 PRESET_DEFAULTS: dict[str, dict[str, Any]] = {
     # ~30 minutes on 2 cores (docs/results.md): a small encoder, a 56x56 camera (a quarter of the rays; the cloud
-    # is accumulated over steps anyway), 32 envs per iteration and buffers of 20k transitions each.
+    # is accumulated over steps anyway), 32 envs per iteration and buffers of 30k transitions each.
     # Its replay also stores each cloud's PointNet++ grouping (recomputing it per update cost more than the networks).
     # Its learning rates are 3x GA-DDPG's and its goal-aux weight a tenth (see TrainConfig.aux_weight). It runs
-    # twice GA-DDPG's updates per episode (40 per 7), 6000 in 34 iterations: 8.6 % YCB success in 24 min against
-    # 4.6 % in 20 min with GA-DDPG's ratio and 3000 updates (docs/results.md); the rollouts, not the updates, are
-    # most of a CPU iteration.
-    "cpu": {"num_envs": 32, "batch_size": 128, "camera": "56x56", "replay_capacity": 20_000, "updates": 6_000,
-            "updates_per_episode": 40 / 7, "store_groups": True, "aux_weight": 0.1, "encoder_lr": 3e-3,
+    # 1.5x GA-DDPG's updates per episode (30 per 7), 6500 updates in 49 iterations: 12.2 % YCB success (30 x 1
+    # episodes) in ~31 min, against 8.5 % with 40/7 and 6000 updates in 34 iterations (24 min) and 7.4 % with
+    # 60/7 and 9000 updates in 34 (28 min): at this scale more episodes help, more updates on the same ones do
+    # not (docs/results.md). The rollouts, not the updates, are most of a CPU iteration.
+    "cpu": {"num_envs": 32, "batch_size": 128, "camera": "56x56", "replay_capacity": 30_000, "updates": 6_500,
+            "updates_per_episode": 30 / 7, "store_groups": True, "aux_weight": 0.1, "encoder_lr": 3e-3,
             "head_lr": 9e-4},
     # GA-DDPG's scale: its encoder, 112x112 camera, batch 256, 500k-transition buffers, 80k updates.
     # A GPU groups a batch in well under a millisecond, so its 2 x 500k rows do not store the grouping (+37 KB each).
@@ -66,15 +67,22 @@ class TrainConfig:
     eval_objects: str = "ycb"
     num_envs: int = 32  # envs per rollout iteration (one episode each)
     batch_size: int = 128  # transitions per update: half expert buffer, half online buffer
-    updates: int = 6_000  # gradient updates in all (the run's length)
+    updates: int = 6_500  # gradient updates in all (the run's length)
     updates_per_episode: float = 20 / 7  # GA-DDPG: 20 updates per iteration of 7 one-episode workers
-    replay_capacity: int = 20_000  # transitions per buffer (expert and online)
+    replay_capacity: int = 30_000  # transitions per buffer (expert and online)
     store_groups: bool = True  # rows keep both clouds' PointNet++ grouping (`replay.group_spec`), computed once
     warmup_iterations: int = 1  # first iterations: expert episodes only, no updates (GA-DDPG fills for 10)
     expert_ratio: float = 0.5  # probability that an iteration is an expert (DART) iteration
     expert_init_max: int = 15  # policy iterations: the expert acts for the first k ~ U{0..max} steps (not bc)
     dagger_steps: tuple[int, int] = (6, 18)  # policy steps whose states may get an expert label, [start, stop)
     dagger_prob: float = 0.5
+    # Policy iterations: also label the expert-acted first k steps (their action is the expert's). GA-DDPG keeps
+    # them unlabelled (`expert_flag` 0).
+    label_expert_init: bool = False
+    # Policy iterations: > 0 labels the learner's steps toward the grasp the expert would choose at the visited
+    # state, among this many nearest candidates (`Expert.replan`), as GA-DDPG's DAgger replans with OMG (whose
+    # goal-set projection chooses the goal again); 0 labels them toward the grasp chosen at the episode's start.
+    replan_candidates: int = 0
     explore_noise: float = 0.1  # ddpg: Gaussian std as a fraction of each action limit ...
     explore_noise_clip: float = 0.25  # ... clipped at this fraction
     horizon: int = 30
@@ -103,6 +111,9 @@ class TrainConfig:
         need(0.0 <= self.expert_ratio <= 1.0 and 0.0 <= self.dagger_prob <= 1.0,
              "expert-ratio and dagger-prob must be in [0, 1]")
         need(self.expert_init_max >= 0, "expert-init-max must be >= 0")
+        need(self.replan_candidates >= 0, f"replan-candidates must be >= 0, got {self.replan_candidates}")
+        need(len(self.dagger_steps) == 2 and 0 <= self.dagger_steps[0] <= self.dagger_steps[1],
+             f"dagger-steps must be START STOP with 0 <= START <= STOP, got {self.dagger_steps}")
         parse_camera(self.camera)  # raises ValueError on a bad value
         need(self.camera != "none", "training needs the camera: the policy observes point clouds")
 

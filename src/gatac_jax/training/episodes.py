@@ -5,7 +5,10 @@ Training episodes follow GA-DDPG's schedule (`ga_ddpg.md` §4.3); per iteration 
   every row carries the expert label and the `expert_episode` flag; or
 - a **policy iteration**: the expert acts for the first k ~ U{0..expert_init_max} steps of each env (not for bc),
   then the learner's exploring policy does and the point-cloud trigger decides when to grasp. At DAgger steps
-  (window `dagger_steps`, probability `dagger_prob`) the row gets the expert's label for the visited state.
+  (window `dagger_steps`, probability `dagger_prob`) the row gets the expert's label for the visited state;
+  `label_expert_init` labels the expert-acted first k steps too (GA-DDPG does not). With `replan_candidates`
+  > 0 the labels (and goals) of the learner's steps come from a grasp chosen again at the visited state
+  (`Expert.replan`), as GA-DDPG's DAgger replans with OMG; otherwise from the episode's grasp.
 
 Every row stores the expert's action for its state and the goal (the expert's grasp in the hand frame), as in
 GA-DDPG. The reward is sparse: 1 on an episode's last policy step if the lift succeeded, which is also the terminal
@@ -42,7 +45,8 @@ def _last_policy_step(policy_step: jax.Array) -> jax.Array:
 
 def training_episodes(env: GraspEnv, expert: Expert, act: ActFn, keys: jax.Array, object_ids: jax.Array,
                       expert_iteration: jax.Array, *, expert_init_max: int, dagger_steps: tuple[int, int],
-                      dagger_prob: float, dart: DartConfig = GA_DDPG_DART) -> tuple[dict, jax.Array, dict]:
+                      dagger_prob: float, label_expert_init: bool = False, replan_candidates: int = 0,
+                      dart: DartConfig = GA_DDPG_DART) -> tuple[dict, jax.Array, dict]:
     """One episode in each of B envs. keys (B, 2), object_ids (B,), expert_iteration () bool (traced).
 
     Returns (rows, row_mask, stats): rows maps every `replay.transition_spec` field to (T * B, ...) arrays
@@ -66,6 +70,16 @@ def training_episodes(env: GraspEnv, expert: Expert, act: ActFn, keys: jax.Array
                                      lambda: act(state.obs, k_act))
         step = state.info["step"]
         expert_acts = step < init_steps
+        label_action, label_goal = expert_action, goal
+        if replan_candidates:
+            # The learner's steps are labelled toward the grasp the expert would choose from the visited state.
+            def replanned():
+                action, goal_now, _ = jax.vmap(expert.act)(state, expert.replan(state, replan_candidates))
+                return action, goal_now
+
+            replan_action, replan_goal = jax.lax.cond(expert_iteration, lambda: (expert_action, goal), replanned)
+            label_action = jnp.where(expert_acts[:, None], expert_action, replan_action)
+            label_goal = jnp.where(expert_acts[:, None], goal, replan_goal)
         dart_executed, perturbed = jax.vmap(lambda k, s, a: dart_action(k, s, a, dart))(
             jax.random.split(k_dart, batch), step, expert_action)
         perturbed = perturbed & expert_iteration
@@ -74,8 +88,10 @@ def training_episodes(env: GraspEnv, expert: Expert, act: ActFn, keys: jax.Array
         next_state = jax.vmap(env.step)(state, action, expert_acts & at_grasp & ~perturbed, ~expert_acts)
         in_window = (step >= dagger_steps[0]) & (step < dagger_steps[1])
         dagger = ~expert_acts & in_window & (jax.random.uniform(k_dagger, (batch,)) < dagger_prob)
+        if label_expert_init:
+            dagger = dagger | expert_acts
         row = {**_obs_row(state.obs), **_obs_row(next_state.obs, "next_"), "action": action,
-               "expert_action": expert_action, "goal": goal,
+               "expert_action": label_action, "goal": label_goal,
                "expert": expert_iteration | dagger, "expert_episode": jnp.broadcast_to(expert_iteration, (batch,)),
                "dart": perturbed & next_state.info["policy_step"], "policy_step": next_state.info["policy_step"]}
         return next_state, row

@@ -140,7 +140,8 @@ class Trainer:
         rows, mask, stats = episodes.training_episodes(
             self.env, self.expert, act, jax.random.split(k_episodes, cfg.num_envs), object_ids, expert_iteration,
             expert_init_max=0 if cfg.algo == "bc" else cfg.expert_init_max, dagger_steps=cfg.dagger_steps,
-            dagger_prob=cfg.dagger_prob)
+            dagger_prob=cfg.dagger_prob, label_expert_init=cfg.label_expert_init,
+            replan_candidates=cfg.replan_candidates)
         if cfg.algo == "bc":  # GA-DDPG's BC keeps only successful expert episodes
             mask = mask & (~expert_iteration | rows["success"])
         # A row with a non-finite number would turn every parameter into NaN at its first update; the env already
