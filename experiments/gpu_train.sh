@@ -13,14 +13,7 @@ train_args=("$@")
 [ ${#train_args[@]} -eq 0 ] && train_args=(--preset paper)
 run=${GPU_RUN:-runs/gpu}
 mkdir -p "$out"
-for whl in .wheels/*.whl; do
-  name=$(basename "$whl" | cut -d- -f1)
-  python3 -m pip show -q "$name" >/dev/null 2>&1 || python3 -m pip install -q --no-deps "$whl" 2>&1 | tail -1
-done
-export PYTHONPATH="$PWD/src${PYTHONPATH:+:$PYTHONPATH}" GATAC_JAX_CACHE=/tmp/gatac_jax_cache
-# Grasp sets built on the workstation (cached under ~/.cache/gatac_jax/objects) travel in .devcache/: building
-# those of the 500 training shapes takes minutes, which a 10-minute device call cannot spare.
-[ -d .devcache/objects ] && mkdir -p "$GATAC_JAX_CACHE" && cp -r .devcache/objects "$GATAC_JAX_CACHE/"
+source experiments/device_setup.sh
 python3 -c "import matplotlib" 2>/dev/null || echo "matplotlib missing: no learning-curve PNG"
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv
 # SIGINT ends the run cleanly between or inside iterations; metrics.csv is flushed after every iteration.

@@ -21,12 +21,8 @@ pack() {
   tar -czf "$out_dir/screen.tar.gz" -C "$out" .
 }
 trap pack EXIT
-for whl in .wheels/*.whl; do
-  name=$(basename "$whl" | cut -d- -f1)
-  python3 -m pip show -q "$name" >/dev/null 2>&1 || python3 -m pip install -q --no-deps "$whl" 2>&1 | tail -1
-done
-export PYTHONPATH="$PWD/src${PYTHONPATH:+:$PYTHONPATH}" GATAC_JAX_CACHE=/tmp/gatac_jax_cache PYTHONUNBUFFERED=1
-[ -d .devcache/objects ] && mkdir -p "$GATAC_JAX_CACHE" && cp -r .devcache/objects "$GATAC_JAX_CACHE/"
+source experiments/device_setup.sh
+export PYTHONUNBUFFERED=1
 n=$(grep -c . "$variants")
 export XLA_PYTHON_CLIENT_MEM_FRACTION=$(python3 -c "print(round(0.9 / $n, 3))")
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader
