@@ -9,6 +9,10 @@ and reports the BC point-matching loss (m, mean L1 over the 6 control points, as
             the expert's action the goal explains, and how much simple cloud statistics do.
   offline   the cpu-preset actor trained from scratch on the expert rows alone (BC + weighted goal-aux, the agent's
             optimiser with its rates scaled), then its closed-loop success on the YCB proxies (10 episodes each, deterministic policy).
+  privileged  an upper bound for a learner that knows the goal: a 256x256 MLP from (goal, remaining steps) to
+            the expert action, trained on the expert rows, then driven closed loop on the YCB proxies (10 episodes
+            each) with the true goal of every step (the expert's grasp in the current hand frame) and the env's
+            point-cloud trigger deciding when to close, as for the real policy.
   trainer   the trainer's own update (`agent.update` on half-expert / half-online batches, --algo) from scratch on
             both final buffers, with the run's config, then the same closed-loop success.
 
@@ -16,6 +20,7 @@ Usage (docs/results.md lists what each gave):
   python experiments/bc_diagnostics.py features RUN
   python experiments/bc_diagnostics.py offline RUN --aux-weight 0.1 --lr-scale 3 --updates 6000 --eval-at 1500,3000,6000
   python experiments/bc_diagnostics.py trainer RUN --algo tac --updates 3000
+  python experiments/bc_diagnostics.py privileged RUN --updates 4000
 """
 
 from __future__ import annotations
@@ -188,6 +193,74 @@ def study_offline(args) -> None:
                   f"({time.perf_counter() - t0:.0f} s)", flush=True)
 
 
+def study_privileged(args) -> None:
+    import flax.linen as nn
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+    import optax
+
+    from gatac_jax.env.grasp import GraspEnv
+    from gatac_jax.expert.policy import Expert
+    from gatac_jax.learn.networks import squash
+    from gatac_jax.objects import library
+
+    config, carry = load_run(args.run)
+    rows, n, split = expert_rows(carry)
+    x = jnp.concatenate([rows["goal"], rows["remaining"][:, None]], axis=1)
+    x_mean, x_std = x[:split].mean(0), x[:split].std(0) + 1e-6  # standardised on the training rows
+
+    class Mlp(nn.Module):
+        @nn.compact
+        def __call__(self, goal, remaining):
+            h = (jnp.concatenate([goal, remaining[..., None]], axis=-1) - x_mean) / x_std
+            for width in (256, 256):
+                h = nn.relu(nn.Dense(width)(h))
+            return squash(nn.Dense(6)(h))
+
+    model, opt = Mlp(), optax.adam(1e-3)
+
+    def loss(params, idx):
+        return bc_loss(model.apply(params, rows["goal"][idx], rows["remaining"][idx]), {k: v[idx] for k, v in rows.items()})
+
+    @jax.jit
+    def fit(params, state, key):
+        def one(carry, k):
+            params, state = carry
+            grads = jax.grad(loss)(params, jax.random.randint(k, (256,), 0, split))
+            updates, state = opt.update(grads, state, params)
+            return (optax.apply_updates(params, updates), state), None
+
+        return jax.lax.scan(one, (params, state), jax.random.split(key, args.updates))[0]
+
+    params = model.init(jax.random.PRNGKey(0), rows["goal"][:1], rows["remaining"][:1])
+    params, _ = fit(params, opt.init(params), jax.random.PRNGKey(1))
+    print(f"MLP on goal + remaining, {args.updates} steps: held-out BC {float(loss(params, jnp.arange(split, n))):.4f} m")
+
+    lib = library.load("ycb")
+    env = GraspEnv(lib.objects, config.env_config())
+    expert = Expert(env, lib.grasp_poses, lib.grasp_valid)
+
+    @jax.jit
+    def episodes(keys, object_ids):
+        state = jax.vmap(env.reset)(keys, object_ids)
+        grasp_ids = expert.ensure_grasps(state, jnp.full(keys.shape[:1], -1, jnp.int32))
+
+        def body(state, _):
+            _, goal, _ = jax.vmap(expert.act)(state, grasp_ids)  # the true goal of this step
+            return jax.vmap(env.step)(state, model.apply(params, goal, state.obs["remaining_steps"])), None
+
+        state, _ = jax.lax.scan(body, state, None, length=env.config.steps_per_episode)
+        return state.info["success"], state.info["step"]
+
+    k, per_object = env.num_objects, 10
+    ids = np.arange(k * per_object) % k
+    success, steps = episodes(jax.random.split(jax.random.PRNGKey(1000), ids.size), jnp.asarray(ids, jnp.int32))
+    by_object = np.bincount(ids, weights=np.asarray(success), minlength=k) / per_object
+    print(f"closed loop with the true goal and the trigger: YCB {by_object.mean():.3f} "
+          f"{np.round(by_object, 1).tolist()}, median steps {np.median(np.asarray(steps)):.0f}")
+
+
 def study_trainer(args) -> None:
     import jax
     import jax.numpy as jnp
@@ -221,21 +294,22 @@ def study_trainer(args) -> None:
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("study", choices=("features", "offline", "trainer"))
+    p.add_argument("study", choices=("features", "offline", "trainer", "privileged"))
     p.add_argument("run", help="a run folder with a checkpoint (python -m gatac_jax.train --out RUN)")
-    p.add_argument("--updates", type=int, default=None, help="updates (features: 4000 MLP steps; else 3000)")
+    p.add_argument("--updates", type=int, default=None, help="updates (features, privileged: 4000 MLP steps; else 3000)")
     p.add_argument("--eval-at", default=None, help="comma-separated update counts to report (default: every 1000)")
     p.add_argument("--aux-weight", type=float, default=1.0, help="offline: goal-aux weight")
     p.add_argument("--lr-scale", type=float, default=1.0, help="offline: learning rates x GA-DDPG's 1e-3 / 3e-4")
     p.add_argument("--algo", default="tac", choices=("bc", "ddpg", "tac"), help="trainer: the loss")
     args = p.parse_args()
-    args.updates = args.updates or (4000 if args.study == "features" else 3000)
-    if args.study != "features" and args.updates < CHUNK:
+    args.updates = args.updates or (4000 if args.study in ("features", "privileged") else 3000)
+    if args.study in ("offline", "trainer") and args.updates < CHUNK:
         p.error(f"--updates must be >= {CHUNK}")
     args.eval_at = ({int(x) for x in args.eval_at.split(",")} if args.eval_at
                     else set(range(1000, args.updates + 1, 1000)) | {args.updates // CHUNK * CHUNK})
     enable_compilation_cache()
-    {"features": study_features, "offline": study_offline, "trainer": study_trainer}[args.study](args)
+    {"features": study_features, "offline": study_offline, "trainer": study_trainer,
+     "privileged": study_privileged}[args.study](args)
 
 
 if __name__ == "__main__":

@@ -75,6 +75,9 @@ def parse_args(argv: list[str]) -> tuple[argparse.Namespace, TrainConfig]:
     p.add_argument("--eval-objects", default=d.eval_objects, help="objects of the periodic evaluation (default ycb)")
     p.add_argument("--camera", help="wrist camera HxW (default: cpu 56x56, paper 112x112)")
     p.add_argument("--horizon", type=int, default=d.horizon, help=f"policy steps per episode (default {d.horizon})")
+    p.add_argument("--trigger-z", type=float, nargs=2, metavar=("MIN", "MAX"),
+                   help="the grasp trigger's cage box along the approach, m in the hand frame (default "
+                        f"{d.trigger_z[0]} {d.trigger_z[1]}; Handover-Sim's: 0.06 0.11)")
     p.add_argument("--out", type=Path, help="run folder (default runs/<algo>[-q<q>]-seed<seed>)")
     p.add_argument("--resume", action="store_true", help="continue from the latest checkpoint in --out")
     p.add_argument("--eval-every", type=int, default=d.eval_every,
@@ -98,6 +101,7 @@ def parse_args(argv: list[str]) -> tuple[argparse.Namespace, TrainConfig]:
             label_expert_init=args.label_expert_init, replan_candidates=args.replan_candidates,
             objects=args.objects, scale=args.scale, object_count=args.object_count,
             eval_objects=args.eval_objects, camera=args.camera, horizon=args.horizon, eval_every=args.eval_every,
+            trigger_z=tuple(args.trigger_z) if args.trigger_z else None,
             eval_episodes=args.eval_episodes, checkpoint_every=args.checkpoint_every)
     except ValueError as err:
         p.error(str(err))

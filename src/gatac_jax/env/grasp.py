@@ -250,7 +250,8 @@ class GraspEnv:
         step_count = info["step"] + in_policy.astype(jnp.int32)
         key, k_obs = jax.random.split(info["key"])
         obs_info, obs = self._observe(model, new_data, dict(info, step=step_count, key=key), k_obs)
-        trigger = cfg.grasp_trigger & use_trigger & pointcloud.cage_trigger(obs["points"], obs["valid"], cfg.trigger_min_points)
+        trigger = cfg.grasp_trigger & use_trigger & pointcloud.cage_trigger(
+            obs["points"], obs["valid"], cfg.trigger_min_points, cfg.trigger_z_range)
         policy_over = in_policy & ~fell & ((step_count >= cfg.horizon) | trigger | close)
         scripted_count = info["scripted_count"] + (in_close | in_lift).astype(jnp.int32)
         lift_done = in_lift & (scripted_count >= cfg.close_steps + cfg.lift_steps)

@@ -25,12 +25,23 @@ def parse_args(argv):
     p.add_argument("--camera", default="112x112", help="wrist camera HxW or none (default 112x112)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--dart", action="store_true", help="add DART perturbations (steps 6-12, p = 0.5)")
+    p.add_argument("--trigger", action="store_true",
+                   help="the point-cloud grasp trigger may also close the hand (as in the learner's episodes); "
+                        "shows how much of the expert's success survives a learner that closes on the trigger")
+    p.add_argument("--trigger-min-points", type=int, default=None,
+                   help="points in the cage box that fire the trigger (default: EnvConfig's, 50)")
+    p.add_argument("--trigger-z", type=float, nargs=2, metavar=("MIN", "MAX"), default=None,
+                   help="the cage box along the approach, m in the hand frame (default: EnvConfig's, 0.06 0.09; Handover-Sim's: 0.06 0.11)")
     p.add_argument("--json", metavar="FILE", help="write {objects: {name: {success, episodes}}, overall} to FILE")
     args = p.parse_args(argv)
     if args.episodes is not None and args.episodes < 1:
         p.error("--episodes must be >= 1")
     if args.num_envs < 1:
         p.error("--num-envs must be >= 1")
+    if (args.trigger_min_points is not None or args.trigger_z is not None) and not args.trigger:
+        p.error("--trigger-min-points and --trigger-z need --trigger")
+    if args.trigger_z is not None and not 0.0 <= args.trigger_z[0] < args.trigger_z[1]:
+        p.error("--trigger-z needs 0 <= MIN < MAX")
     return args
 
 
@@ -57,13 +68,20 @@ def main(argv=None) -> int:
         print(f"error: {err}", file=sys.stderr)
         return 2
     episodes = args.episodes or (1000 if args.objects == "train" else 30 * len(lib.objects))
-    env = GraspEnv(lib.objects, EnvConfig(camera=camera))
+    trigger = {}
+    if args.trigger_min_points is not None:
+        trigger["trigger_min_points"] = args.trigger_min_points
+    if args.trigger_z is not None:
+        trigger["trigger_z_range"] = tuple(args.trigger_z)
+    env = GraspEnv(lib.objects, EnvConfig(camera=camera, **trigger))
     expert = Expert(env, lib.grasp_poses, lib.grasp_valid)
-    run = jax.jit(lambda keys, ids: expert_episodes(env, expert, keys, ids, DartConfig(enabled=args.dart)))
+    run = jax.jit(lambda keys, ids: expert_episodes(env, expert, keys, ids, DartConfig(enabled=args.dart),
+                                                    use_trigger=args.trigger))
 
     k = len(lib.objects)
     successes = np.zeros(k)
     counts = np.zeros(k, int)
+    approach_steps = []  # policy-phase steps per counted episode (when the hand closed)
     t0 = time.perf_counter()
     for start in range(0, episodes, args.num_envs):
         ids = np.arange(start, start + args.num_envs) % k
@@ -73,11 +91,13 @@ def main(argv=None) -> int:
         success = np.asarray(out["success"])[:n]
         np.add.at(successes, ids[:n], success)
         np.add.at(counts, ids[:n], 1)
+        approach_steps.extend(np.asarray(out["steps"])[:n].tolist())
         print(f"{start + n:>6}/{episodes} episodes  success so far {successes.sum() / counts.sum():.3f}  "
               f"({time.perf_counter() - t0:.0f} s)", flush=True)
     result = {"objects": {o.name: {"success": float(successes[i] / counts[i]), "episodes": int(counts[i])}
                           for i, o in enumerate(lib.objects) if counts[i]},
-              "overall": float(successes.sum() / counts.sum())}
+              "overall": float(successes.sum() / counts.sum()),
+              "median_steps": float(np.median(approach_steps))}
     worst = sorted(result["objects"].items(), key=lambda kv: kv[1]["success"])
     print(f"\n{'object':<34} {'success':>8} {'episodes':>9}")
     for name, row in (worst if k <= 20 else worst[:20]):
@@ -85,6 +105,7 @@ def main(argv=None) -> int:
     if k > 20:
         print(f"... ({k - 20} more objects; the 20 worst are shown)")
     print(f"{'overall':<34} {result['overall']:>8.3f} {int(counts.sum()):>9d}")
+    print(f"median steps before the close: {result['median_steps']:.0f}")
     if args.json:
         with open(args.json, "w") as f:
             json.dump(result, f, indent=2)

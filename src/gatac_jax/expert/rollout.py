@@ -40,9 +40,11 @@ def dart_action(key: jax.Array, step: jax.Array, expert_action: jax.Array, cfg: 
 
 
 def expert_episodes(env: GraspEnv, expert: Expert, keys: jax.Array, object_ids: jax.Array,
-                    dart: DartConfig = DartConfig(), dart_prob: jax.Array | None = None) -> dict[str, jax.Array]:
+                    dart: DartConfig = DartConfig(), dart_prob: jax.Array | None = None,
+                    use_trigger: bool = False) -> dict[str, jax.Array]:
     """Runs one full expert episode in each of B envs (traceable; jit it). keys (B, 2), object_ids (B,);
-    `dart_prob` optionally overrides `dart.prob` as a traced value.
+    `dart_prob` optionally overrides `dart.prob` as a traced value. `use_trigger`: the env's point-cloud grasp
+    trigger may also end the approach (as in the learner's episodes), not only the expert arriving at its grasp.
 
     Returns per env: success (B,) bool, fell (B,), steps (B,) policy steps taken, perturbed (B, T) DART flags,
     policy_step (B, T), at_grasp (B, T), goals (B, T, 7), actions (B, T, 6) executed, expert_actions (B, T, 6),
@@ -61,7 +63,8 @@ def expert_episodes(env: GraspEnv, expert: Expert, keys: jax.Array, object_ids: 
         expert_action, goal, at_grasp = jax.vmap(expert.act)(state, grasp_ids)
         action, perturbed = jax.vmap(lambda k, s, a: dart_action(k, s, a, dart, dart_prob))(
             jax.random.split(key, batch), state.info["step"], expert_action)
-        next_state = jax.vmap(env.step)(state, action, at_grasp & ~perturbed, jnp.zeros(batch, bool))
+        next_state = jax.vmap(env.step)(state, action, at_grasp & ~perturbed,
+                                         jnp.full(batch, use_trigger))
         hand_pos, hand_rot = jax.vmap(lambda d: control.hand_pose(d, env.index))(state.data)
         out = {"perturbed": perturbed & next_state.info["policy_step"], "policy_step": next_state.info["policy_step"],
                "hand_pos": hand_pos, "hand_rot": hand_rot, "object_pose": jax.vmap(

@@ -43,6 +43,10 @@ PRESET_DEFAULTS: dict[str, dict[str, Any]] = {
 RESUMABLE_CHANGES = ("updates", "eval_every", "eval_episodes", "checkpoint_every")
 
 
+# Fields added after checkpoints were first written, with the value those older runs used.
+FIELDS_ADDED_LATER: dict[str, Any] = {"trigger_z": [0.06, 0.11]}
+
+
 @dataclasses.dataclass(frozen=True)
 class TrainConfig:
     algo: str = "tac"  # bc | ddpg (GA-DDPG) | tac (GA-TAC)
@@ -87,6 +91,11 @@ class TrainConfig:
     explore_noise_clip: float = 0.25  # ... clipped at this fraction
     horizon: int = 30
     camera: str = "56x56"  # HxW of the wrist camera
+    # The point-cloud grasp trigger's cage box along the approach (hand z, m). Handover-Sim's box reaches 0.11 m
+    # (the fingertips) and fires ~3 cm before the expert's grasp: the expert itself, closing on it, lifts 68 % of
+    # the YCB proxies; with 0.09 m, 89 % (docs/results.md). GA-DDPG's own tabletop trigger is stricter still
+    # (object pixels closer than 4.5 cm to the camera: hand z < 0.081 m).
+    trigger_z: tuple[float, float] = (0.06, 0.09)
     eval_every: int = 10  # iterations between evaluations (0: none)
     eval_episodes: int = 36  # episodes per evaluation, spread over the eval objects
     checkpoint_every: int = 10  # iterations between checkpoints (and one at the end)
@@ -114,6 +123,8 @@ class TrainConfig:
         need(self.replan_candidates >= 0, f"replan-candidates must be >= 0, got {self.replan_candidates}")
         need(len(self.dagger_steps) == 2 and 0 <= self.dagger_steps[0] <= self.dagger_steps[1],
              f"dagger-steps must be START STOP with 0 <= START <= STOP, got {self.dagger_steps}")
+        need(len(self.trigger_z) == 2 and 0.0 <= self.trigger_z[0] < self.trigger_z[1],
+             f"trigger-z must be MIN MAX with 0 <= MIN < MAX, got {self.trigger_z}")
         parse_camera(self.camera)  # raises ValueError on a bad value
         need(self.camera != "none", "training needs the camera: the policy observes point clouds")
 
@@ -128,7 +139,8 @@ class TrainConfig:
         return self.warmup_iterations + math.ceil(self.updates / self.updates_per_iteration)
 
     def env_config(self) -> EnvConfig:
-        return EnvConfig(horizon=self.horizon, camera=parse_camera(self.camera))
+        return EnvConfig(horizon=self.horizon, camera=parse_camera(self.camera),
+                         trigger_z_range=tuple(self.trigger_z))
 
     def agent_config(self) -> AgentConfig:
         return AgentConfig(preset=self.preset, loss=LossConfig(algo=self.algo, aux_weight=self.aux_weight),
@@ -149,6 +161,7 @@ class TrainConfig:
         unknown = sorted(set(data) - set(fields))
         if unknown:
             raise ValueError(f"unknown config fields {unknown}")
+        data = {**FIELDS_ADDED_LATER, **data}
         return cls(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in data.items()})
 
     def mismatches(self, other: "TrainConfig") -> list[str]:
