@@ -44,6 +44,9 @@ def _gate_main(argv):
     (evaluate.main, [], "--checkpoint"),
     (_gate_main, ["--episodes", "0"], "--episodes"),
     (_gate_main, ["--num-envs", "0"], "--num-envs"),
+    (_gate_main, ["--trigger-z", "0.06", "0.09"], "need --trigger"),
+    (_gate_main, ["--trigger", "--trigger-z", "0.09", "0.06"], "--trigger-z"),
+    (train.main, ["--trigger-z", "0.09", "0.06"], "trigger-z"),
 ])
 def test_entry_points_reject_bad_arguments(main, argv, message, capsys):
     with pytest.raises(SystemExit) as exc:

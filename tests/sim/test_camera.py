@@ -108,6 +108,13 @@ def test_cage_trigger_counts_points_between_the_fingers():
     assert not bool(pointcloud.cage_trigger(between, jnp.zeros(60, bool)))
 
 
+def test_cage_box_depth_along_the_approach_is_configurable():
+    at_fingertips = jnp.tile(jnp.array([[0.0, 0.0, 0.10]]), (60, 1))  # hand z 0.10 m: between the fingertips
+    assert bool(pointcloud.cage_trigger(at_fingertips, jnp.ones(60, bool), z_range=(0.06, 0.11)))  # Handover-Sim
+    assert not bool(pointcloud.cage_trigger(at_fingertips, jnp.ones(60, bool), z_range=(0.06, 0.09)))
+    assert EnvConfig().trigger_z_range == (0.06, 0.09)
+
+
 def test_observation_has_exactly_n_points_on_the_object(box_env):
     state = looking_state(box_env, (-0.15, 0.05, 0.25))
     obs = state.obs

@@ -43,6 +43,12 @@ def test_round_trip_and_mismatches():
     assert TrainConfig.from_dict(older) == config
     with pytest.raises(ValueError, match="dagger-steps"):
         with_preset("cpu", dagger_steps=(9, 3))
+    # Checkpoints from before the trigger box was configurable ran with Handover-Sim's box, not today's default.
+    before_trigger = {k: v for k, v in config.to_dict().items() if k != "trigger_z"}
+    assert TrainConfig.from_dict(before_trigger).env_config().trigger_z_range == (0.06, 0.11)
+    assert config.env_config().trigger_z_range == (0.06, 0.09)
+    with pytest.raises(ValueError, match="trigger-z"):
+        with_preset("cpu", trigger_z=(0.09, 0.06))
 
 
 def test_the_terminal_row_is_the_last_step_that_executed_an_action():
