@@ -9,6 +9,9 @@ and reports the BC point-matching loss (m, mean L1 over the 6 control points, as
             the expert's action the goal explains, and how much simple cloud statistics do.
   offline   the cpu-preset actor trained from scratch on the expert rows alone (BC + weighted goal-aux, the agent's
             optimiser with its rates scaled), then its closed-loop success on the YCB proxies (10 episodes each, deterministic policy).
+  failures  how the run's deterministic policy fails on the YCB proxies (10 episodes each): how often the trigger
+            (not the horizon) closed the hand, at which step, and how far the hand then was from the object's
+            nearest grasp (GA-DDPG's hand-point distance, m).
   privileged  an upper bound for a learner that knows the goal: a 256x256 MLP from (goal, remaining steps) to
             the expert action, trained on the expert rows, then driven closed loop on the YCB proxies (10 episodes
             each) with the true goal of every step (the expert's grasp in the current hand frame) and the env's
@@ -20,6 +23,7 @@ Usage (docs/results.md lists what each gave):
   python experiments/bc_diagnostics.py features RUN
   python experiments/bc_diagnostics.py offline RUN --aux-weight 0.1 --lr-scale 3 --updates 6000 --eval-at 1500,3000,6000
   python experiments/bc_diagnostics.py trainer RUN --algo tac --updates 3000
+  python experiments/bc_diagnostics.py failures RUN
   python experiments/bc_diagnostics.py privileged RUN --updates 4000
 """
 
@@ -193,6 +197,69 @@ def study_offline(args) -> None:
                   f"({time.perf_counter() - t0:.0f} s)", flush=True)
 
 
+def ycb_env(config):
+    """The YCB proxies' env (the run's env config) and their expert (grasp sets)."""
+    from gatac_jax.env.grasp import GraspEnv
+    from gatac_jax.expert.policy import Expert
+    from gatac_jax.objects import library
+
+    lib = library.load("ycb")
+    env = GraspEnv(lib.objects, config.env_config())
+    return env, Expert(env, lib.grasp_poses, lib.grasp_valid)
+
+
+def study_failures(args) -> None:
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from gatac_jax.env.grasp import POLICY
+    from gatac_jax.expert.policy import hand_point_distance
+    from gatac_jax.sim import control
+    from gatac_jax.training.trainer import make_act
+
+    config, carry = load_run(args.run)
+    env, expert = ycb_env(config)
+    act = make_act(config, carry.agent.actor_params, deterministic=True)
+
+    def nearest_grasp(state):
+        """Hand-point distance (m) from the hand to the nearest valid grasp of the env's object."""
+        rots, poss = expert._world_grasps(state)
+        hand_pos, hand_rot = control.hand_pose(state.data, env.index)
+        d = jax.vmap(lambda r, p: hand_point_distance(hand_rot, hand_pos, r, p))(rots, poss)
+        return jnp.min(jnp.where(expert.grasp_valid[state.info["object_id"]], d, jnp.inf))
+
+    @jax.jit
+    def episodes(keys, object_ids):
+        state = jax.vmap(env.reset)(keys, object_ids)
+
+        def body(carry, key):
+            state, at_close = carry
+            acted = (state.info["phase"] == POLICY) & ~state.done  # this step runs a policy action
+            state = jax.vmap(env.step)(state, act(state.obs, key))
+            # Kept after the last policy action: where the hand was when it closed.
+            at_close = jnp.where(acted, jax.vmap(nearest_grasp)(state), at_close)
+            return (state, at_close), None
+
+        init = (state, jax.vmap(nearest_grasp)(state))
+        (state, at_close), _ = jax.lax.scan(body, init, jax.random.split(keys[0], env.config.steps_per_episode))
+        return state.info["success"], state.info["fell"], state.info["step"], at_close
+
+    k, per_object = env.num_objects, 10
+    ids = np.arange(k * per_object) % k
+    success, fell, steps, distance = (np.asarray(x) for x in episodes(
+        jax.random.split(jax.random.PRNGKey(1000), ids.size), jnp.asarray(ids, jnp.int32)))
+    triggered = ~fell & (steps < env.config.horizon)
+    print(f"success {success.mean():.3f}; closed by the trigger {triggered.mean():.2f} (median step "
+          f"{np.median(steps[triggered]) if triggered.any() else float('nan'):.0f}), by the horizon "
+          f"{(~fell & ~triggered).mean():.2f}, fell {fell.mean():.2f}")
+    for name, rows in (("successes", success), ("failures", ~success)):
+        if rows.any():
+            q = np.percentile(distance[rows], [25, 50, 75])
+            print(f"{name}: hand-point distance to the nearest grasp at the close, quartiles "
+                  f"{q[0]:.3f} / {q[1]:.3f} / {q[2]:.3f} m ({rows.sum()} episodes)")
+
+
 def study_privileged(args) -> None:
     import flax.linen as nn
     import jax
@@ -200,10 +267,7 @@ def study_privileged(args) -> None:
     import numpy as np
     import optax
 
-    from gatac_jax.env.grasp import GraspEnv
-    from gatac_jax.expert.policy import Expert
     from gatac_jax.learn.networks import squash
-    from gatac_jax.objects import library
 
     config, carry = load_run(args.run)
     rows, n, split = expert_rows(carry)
@@ -237,9 +301,7 @@ def study_privileged(args) -> None:
     params, _ = fit(params, opt.init(params), jax.random.PRNGKey(1))
     print(f"MLP on goal + remaining, {args.updates} steps: held-out BC {float(loss(params, jnp.arange(split, n))):.4f} m")
 
-    lib = library.load("ycb")
-    env = GraspEnv(lib.objects, config.env_config())
-    expert = Expert(env, lib.grasp_poses, lib.grasp_valid)
+    env, expert = ycb_env(config)
 
     @jax.jit
     def episodes(keys, object_ids):
@@ -294,7 +356,7 @@ def study_trainer(args) -> None:
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("study", choices=("features", "offline", "trainer", "privileged"))
+    p.add_argument("study", choices=("features", "offline", "trainer", "failures", "privileged"))
     p.add_argument("run", help="a run folder with a checkpoint (python -m gatac_jax.train --out RUN)")
     p.add_argument("--updates", type=int, default=None, help="updates (features, privileged: 4000 MLP steps; else 3000)")
     p.add_argument("--eval-at", default=None, help="comma-separated update counts to report (default: every 1000)")
@@ -309,7 +371,7 @@ def main() -> None:
                     else set(range(1000, args.updates + 1, 1000)) | {args.updates // CHUNK * CHUNK})
     enable_compilation_cache()
     {"features": study_features, "offline": study_offline, "trainer": study_trainer,
-     "privileged": study_privileged}[args.study](args)
+     "failures": study_failures, "privileged": study_privileged}[args.study](args)
 
 
 if __name__ == "__main__":

@@ -25,10 +25,11 @@ PRESET_DEFAULTS: dict[str, dict[str, Any]] = {
     # is accumulated over steps anyway), 32 envs per iteration and buffers of 30k transitions each.
     # Its replay also stores each cloud's PointNet++ grouping (recomputing it per update cost more than the networks).
     # Its learning rates are 3x GA-DDPG's and its goal-aux weight a tenth (see TrainConfig.aux_weight). It runs
-    # 1.5x GA-DDPG's updates per episode (30 per 7), 6500 updates in 49 iterations: 10.4 % YCB success in ~31 min,
-    # against 8.6 % with 40/7 and 6000 updates in 34 iterations (24 min); 60/7 and 9000 updates in 34 iterations
-    # (28 min) did not beat the latter: more episodes help here, more updates on the same ones do not
-    # (docs/results.md). The rollouts, not the updates, are most of a CPU iteration.
+    # 1.5x GA-DDPG's updates per episode (30 per 7), 6500 updates in 49 iterations: 24.0 % YCB success in 26 min
+    # (docs/results.md). With Handover-Sim's trigger box (TrainConfig.trigger_z) it gave 10.4 %, against 8.6 % with
+    # 40/7 and 6000 updates in 34 iterations; 60/7 and 9000 updates in 34 iterations did not beat the latter: more
+    # episodes help here, more updates on the same ones do not. The rollouts, not the updates, are most of a CPU
+    # iteration.
     "cpu": {"num_envs": 32, "batch_size": 128, "camera": "56x56", "replay_capacity": 30_000, "updates": 6_500,
             "updates_per_episode": 30 / 7, "store_groups": True, "aux_weight": 0.1, "encoder_lr": 3e-3,
             "head_lr": 9e-4},
