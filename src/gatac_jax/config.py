@@ -53,8 +53,8 @@ class EnvConfig:
     point_keep_ratio: float = 0.95  # keep 0.95^t of step t's new points
     grasp_trigger: bool = True  # end the policy phase when the cage test fires
     trigger_min_points: int = 50
-    # The cage box along the approach (hand z, m): Handover-Sim's is (0.06, 0.11); this stricter one lets an
-    # expert that closes on the trigger keep 89 % of its YCB success instead of 68 % (TrainConfig.trigger_z).
+    # The cage box along the approach (hand z, m): Handover-Sim's is (0.06, 0.11); with this shallower one an
+    # expert that closes on the trigger lifts 92 % of the YCB proxies instead of 66 % (TrainConfig.trigger_z).
     trigger_z_range: tuple[float, float] = (0.06, 0.09)
 
     def __post_init__(self):
