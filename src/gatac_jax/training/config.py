@@ -93,9 +93,9 @@ class TrainConfig:
     horizon: int = 30
     camera: str = "56x56"  # HxW of the wrist camera
     # The point-cloud grasp trigger's cage box along the approach (hand z, m). Handover-Sim's box reaches 0.11 m
-    # (the fingertips) and fires ~3 cm before the expert's grasp: the expert itself, closing on it, lifts 66 % of
-    # the YCB proxies; with 0.09 m, 92 % (docs/results.md). GA-DDPG's own tabletop trigger is stricter still
-    # (object pixels closer than 4.5 cm to the camera: hand z < 0.081 m).
+    # (the fingertips) and fires about one 1.6 cm approach step before the expert's grasp: the expert itself,
+    # closing on it, lifts 66 % of the YCB proxies; with 0.09 m, 92 % (docs/results.md). GA-DDPG's own tabletop
+    # trigger is stricter still (object pixels closer than 4.5 cm to the camera: hand z < 0.081 m).
     trigger_z: tuple[float, float] = (0.06, 0.09)
     eval_every: int = 10  # iterations between evaluations (0: none)
     eval_episodes: int = 36  # episodes per evaluation, spread over the eval objects
