@@ -70,11 +70,31 @@ def goal_loss(pred_goal, rows):
                                  rows["success"])
 
 
+def fit_adam(loss, params, train_rows: int, steps: int, batch: int = 256):
+    """`steps` Adam steps (lr 1e-3) on `loss(params, idx)` over random batches of the first `train_rows` rows,
+    compiled as one scan; returns the parameters."""
+    import jax
+    import optax
+
+    opt = optax.adam(1e-3)
+
+    @jax.jit
+    def fit(params, state, key):
+        def one(carry, k):
+            params, state = carry
+            grads = jax.grad(loss)(params, jax.random.randint(k, (batch,), 0, train_rows))
+            updates, state = opt.update(grads, state, params)
+            return (optax.apply_updates(params, updates), state), None
+
+        return jax.lax.scan(one, (params, state), jax.random.split(key, steps))[0]
+
+    return fit(params, opt.init(params), jax.random.PRNGKey(1))[0]
+
+
 def study_features(args) -> None:
     import flax.linen as nn
     import jax
     import jax.numpy as jnp
-    import optax
 
     from gatac_jax.learn.networks import normalise_goal, squash
 
@@ -106,7 +126,7 @@ def study_features(args) -> None:
                 x = nn.relu(nn.Dense(width)(x))
             return squash(nn.Dense(6)(x)), normalise_goal(nn.Dense(7)(x))
 
-    model, opt = Mlp(), optax.adam(1e-3)
+    model = Mlp()
     for name, parts in inputs.items():
         x = jnp.concatenate(parts, axis=1)
         x = (x - x[:split].mean(0)) / (x[:split].std(0) + 1e-6)  # standardised on the training rows
@@ -117,18 +137,8 @@ def study_features(args) -> None:
             bc, aux = bc_loss(action, sub), goal_loss(goal, sub)
             return bc + aux, (bc, aux)
 
-        @jax.jit
-        def fit(params, state, key):
-            def one(carry, k):
-                params, state = carry
-                grads = jax.grad(lambda p: loss(p, jax.random.randint(k, (256,), 0, split))[0])(params)
-                updates, state = opt.update(grads, state, params)
-                return (optax.apply_updates(params, updates), state), None
-
-            return jax.lax.scan(one, (params, state), jax.random.split(key, args.updates))[0]
-
-        params = model.init(jax.random.PRNGKey(0), x[:1])
-        params, _ = fit(params, opt.init(params), jax.random.PRNGKey(1))
+        params = fit_adam(lambda p, idx: loss(p, idx)[0], model.init(jax.random.PRNGKey(0), x[:1]), split,
+                          args.updates)
         bc, aux = loss(params, jnp.arange(split, n))[1]
         print(f"MLP on {name:36s} held-out BC {float(bc):.4f} m, goal {float(aux):.4f} m")
 
@@ -265,9 +275,10 @@ def study_privileged(args) -> None:
     import jax
     import jax.numpy as jnp
     import numpy as np
-    import optax
 
+    from gatac_jax.expert.policy import Expert
     from gatac_jax.learn.networks import squash
+    from gatac_jax.sim import control
 
     config, carry = load_run(args.run)
     rows, n, split = expert_rows(carry)
@@ -282,23 +293,13 @@ def study_privileged(args) -> None:
                 h = nn.relu(nn.Dense(width)(h))
             return squash(nn.Dense(6)(h))
 
-    model, opt = Mlp(), optax.adam(1e-3)
+    model = Mlp()
 
     def loss(params, idx):
         return bc_loss(model.apply(params, rows["goal"][idx], rows["remaining"][idx]), {k: v[idx] for k, v in rows.items()})
 
-    @jax.jit
-    def fit(params, state, key):
-        def one(carry, k):
-            params, state = carry
-            grads = jax.grad(loss)(params, jax.random.randint(k, (256,), 0, split))
-            updates, state = opt.update(grads, state, params)
-            return (optax.apply_updates(params, updates), state), None
-
-        return jax.lax.scan(one, (params, state), jax.random.split(key, args.updates))[0]
-
-    params = model.init(jax.random.PRNGKey(0), rows["goal"][:1], rows["remaining"][:1])
-    params, _ = fit(params, opt.init(params), jax.random.PRNGKey(1))
+    params = fit_adam(loss, model.init(jax.random.PRNGKey(0), rows["goal"][:1], rows["remaining"][:1]), split,
+                      args.updates)
     print(f"MLP on goal + remaining, {args.updates} steps: held-out BC {float(loss(params, jnp.arange(split, n))):.4f} m")
 
     env, expert = ycb_env(config)
@@ -308,8 +309,13 @@ def study_privileged(args) -> None:
         state = jax.vmap(env.reset)(keys, object_ids)
         grasp_ids = expert.ensure_grasps(state, jnp.full(keys.shape[:1], -1, jnp.int32))
 
+        def true_goal(state, grasp_id):
+            """The episode's grasp in the current hand frame (what `Expert.act` returns as the goal)."""
+            hand_pos, hand_rot = control.hand_pose(state.data, env.index)
+            return Expert.goal(hand_pos, hand_rot, *expert._world_grasps(state, grasp_id)[::-1])
+
         def body(state, _):
-            _, goal, _ = jax.vmap(expert.act)(state, grasp_ids)  # the true goal of this step
+            goal = jax.vmap(true_goal)(state, grasp_ids)
             return jax.vmap(env.step)(state, model.apply(params, goal, state.obs["remaining_steps"])), None
 
         state, _ = jax.lax.scan(body, state, None, length=env.config.steps_per_episode)

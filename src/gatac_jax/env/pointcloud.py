@@ -51,11 +51,10 @@ def to_frame(points_world: jax.Array, pos: jax.Array, rot: jax.Array) -> jax.Arr
 
 
 def cage_trigger(points_hand: jax.Array, valid: jax.Array, min_points: int = 50,
-                 z_range: tuple[float, float] = (0.06, 0.11), half_y: float = 0.05,
-                 half_x: float = 0.02) -> jax.Array:
+                 z_range: tuple[float, float] = (0.06, 0.11)) -> jax.Array:
     """Handover-Sim's grasp trigger: more than `min_points` points inside the box between the fingers,
-    z_range[0] < z < z_range[1] (along the approach), |y| < half_y (the finger axis), |x| < half_x (m, hand frame).
-    The defaults are Handover-Sim's box."""
+    z_range[0] < z < z_range[1] (along the approach; default Handover-Sim's), |y| < 0.05 (the finger axis),
+    |x| < 0.02 m, in the hand frame."""
     x, y, z = points_hand[:, 0], points_hand[:, 1], points_hand[:, 2]
-    inside = valid & (z > z_range[0]) & (z < z_range[1]) & (jnp.abs(y) < half_y) & (jnp.abs(x) < half_x)
+    inside = valid & (z > z_range[0]) & (z < z_range[1]) & (jnp.abs(y) < 0.05) & (jnp.abs(x) < 0.02)
     return jnp.sum(inside) > min_points

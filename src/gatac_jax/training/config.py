@@ -96,7 +96,7 @@ class TrainConfig:
     # (the fingertips) and fires about one 1.6 cm approach step before the expert's grasp: the expert itself,
     # closing on it, lifts 66 % of the YCB proxies; with 0.09 m, 92 % (docs/results.md). GA-DDPG's own tabletop
     # trigger is stricter still (object pixels closer than 4.5 cm to the camera: hand z < 0.081 m).
-    trigger_z: tuple[float, float] = (0.06, 0.09)
+    trigger_z: tuple[float, float] = EnvConfig.trigger_z_range  # (0.06, 0.09)
     eval_every: int = 10  # iterations between evaluations (0: none)
     eval_episodes: int = 36  # episodes per evaluation, spread over the eval objects
     checkpoint_every: int = 10  # iterations between checkpoints (and one at the end)
