@@ -22,6 +22,7 @@ import time
 from pathlib import Path
 
 from gatac_jax.jax_setup import enable_compilation_cache
+from gatac_jax.learn.augment import MODES as AUGMENT_MODES
 from gatac_jax.training.config import ALGOS, PRESET_DEFAULTS, TrainConfig, with_preset
 
 log = logging.getLogger("gatac_jax.train")
@@ -40,6 +41,14 @@ def parse_args(argv: list[str]) -> tuple[argparse.Namespace, TrainConfig]:
     p.add_argument("--encoder-lr", type=float, help="Adam learning rate of the PointNet++ encoders (default: cpu "
                                                     "3e-3, paper 1e-3)")
     p.add_argument("--head-lr", type=float, help="AdamW learning rate of the MLP heads (default: cpu 9e-4, paper 3e-4)")
+    p.add_argument("--normalise", action=argparse.BooleanOptionalAction, default=None,
+                   help="scale-free encoder inputs: ball xyz / radius, cloud xyz about its centroid / 0.1 m, "
+                        "goals about the centroid (beyond GA-DDPG)")
+    p.add_argument("--augment", choices=AUGMENT_MODES, default=None,
+                   help="mirror augmentation of every batch: mirror (left-right) or all (the gripper's four "
+                        "symmetries); beyond GA-DDPG")
+    p.add_argument("--aux-symmetric", action=argparse.BooleanOptionalAction, default=None,
+                   help="goal-aux loss blind to the grasp's half turn about its approach axis (beyond GA-DDPG)")
     p.add_argument("--seed", type=int, default=d.seed, help=f"PRNG seed (default {d.seed})")
     p.add_argument("--preset", choices=sorted(PRESET_DEFAULTS), default="cpu",
                    help="cpu (default: small encoder, sized for 2 cores) or paper (GA-DDPG's sizes, for a GPU)")
@@ -93,7 +102,8 @@ def parse_args(argv: list[str]) -> tuple[argparse.Namespace, TrainConfig]:
     try:
         config = with_preset(
             args.preset, algo=args.algo, q=args.q, alpha=args.alpha, lam=args.lam, seed=args.seed,
-            aux_weight=args.aux_weight, encoder_lr=args.encoder_lr, head_lr=args.head_lr,
+            aux_weight=args.aux_weight, normalise=args.normalise, augment=args.augment,
+            aux_symmetric=args.aux_symmetric, encoder_lr=args.encoder_lr, head_lr=args.head_lr,
             num_envs=args.num_envs, updates=args.updates, batch_size=args.batch_size,
             updates_per_episode=args.updates_per_episode, replay_capacity=args.replay_capacity,
             store_groups=args.store_groups, expert_ratio=args.expert_ratio,

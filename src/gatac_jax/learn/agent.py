@@ -18,7 +18,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from gatac_jax.learn import losses, pointnet2
+from gatac_jax.learn import augment, losses, pointnet2
 from gatac_jax.learn.losses import Hyper, LossConfig
 from gatac_jax.learn.networks import Actor, Critic
 from gatac_jax.learn.pointnet2 import PRESETS
@@ -33,18 +33,26 @@ class AgentConfig:
     encoder_lr: float = 1e-3
     head_lr: float = 3e-4
     critic_grad_clip: float = 0.5
+    normalise: bool = False  # scale-free encoder inputs (`PointNetConfig.normalise`)
+    augment: str = "none"  # mirror augmentation of every batch (`augment.MODES`)
 
     def __post_init__(self):
         if self.preset not in PRESETS:
             raise ValueError(f"preset must be one of {sorted(PRESETS)}, got {self.preset!r}")
+        if self.augment not in augment.MODES:
+            raise ValueError(f"augment must be one of {', '.join(augment.MODES)}; got {self.augment!r}")
+
+    @property
+    def encoder(self) -> pointnet2.PointNetConfig:
+        return dataclasses.replace(PRESETS[self.preset], normalise=self.normalise)
 
     @property
     def actor(self) -> Actor:
-        return Actor(PRESETS[self.preset])
+        return Actor(self.encoder)
 
     @property
     def critic(self) -> Critic:
-        return Critic(PRESETS[self.preset])
+        return Critic(self.encoder)
 
 
 @jax.tree_util.register_dataclass
@@ -133,9 +141,10 @@ def update(config: AgentConfig, state: TrainState, batch: dict[str, jax.Array], 
 
     The five encoder passes see two sets of clouds (s and s'); their grouping (FPS and ball queries, most of a CPU
     encoder pass) comes from the batch's `groups_*` fields when the replay stores them, else is computed once per
-    set here."""
-    k_critic, k_actor = jax.random.split(key)
+    set here. With `config.augment` every row is first reflected by a random mirror symmetry (`augment.py`)."""
+    k_critic, k_actor, k_augment = jax.random.split(key, 3)
     actor_apply, critic_apply = config.actor.apply, config.critic.apply
+    batch = augment.augment_batch(batch, k_augment, config.augment)
     batch = dict(batch, groups=_batch_groups(config, batch, ""), next_groups=_batch_groups(config, batch, "next_"))
     step = state.step + 1
     apply_rl = ((step % config.loss.policy_delay) == 0).astype(jnp.float32)

@@ -57,6 +57,10 @@ class LossConfig:
     # Weight of the goal-auxiliary losses (actor and critic). GA-DDPG's is 1; the cpu preset's small encoder learns
     # the BC target faster with 0.1 (`TrainConfig.aux_weight` says what was measured).
     aux_weight: float = 1.0
+    # Goal-aux losses blind to the grasp's half turn about its approach axis (the same grip with the fingers
+    # swapped, which the grasp sets hold both of): the lower of the two point-matching distances. A change beyond
+    # GA-DDPG, whose regression averages the two when the expert's choice between them is not visible.
+    aux_symmetric: bool = False
 
     def __post_init__(self):
         if self.algo not in ("bc", "ddpg", "tac"):
@@ -87,6 +91,21 @@ def point_matching(points_a: jax.Array, points_b: jax.Array, mask: jax.Array) ->
     return masked_mean(jnp.mean(jnp.sum(jnp.abs(points_a - points_b), axis=-1), axis=-1), mask)
 
 
+# The rotz control points of a grasp turned by pi about its approach axis: the two fingers' points swap.
+_FLIPPED = jnp.array([0, 1, 3, 2, 5, 4])
+
+
+def goal_loss(goal_pred: jax.Array, goal: jax.Array, mask: jax.Array, symmetric: bool) -> jax.Array:
+    """Goal-aux point matching of predicted and stored goals (B, 7) over the masked rows; `symmetric` takes the
+    nearer of the stored grasp and its half-turned twin for each row."""
+    pred, target = goal_control_points(goal_pred), goal_control_points(goal)
+    per_row = jnp.mean(jnp.sum(jnp.abs(pred - target), axis=-1), axis=-1)
+    if symmetric:
+        flipped = jnp.mean(jnp.sum(jnp.abs(pred - target[:, _FLIPPED]), axis=-1), axis=-1)
+        per_row = jnp.minimum(per_row, flipped)
+    return masked_mean(per_row, mask)
+
+
 def _obs(batch, prefix=""):
     return batch[prefix + "points"], batch[prefix + "valid"], batch[prefix + "remaining"]
 
@@ -115,7 +134,7 @@ def critic_loss(critic_params, critic_target, actor_params, actor_target, batch,
     """Returns (loss, metrics). Gradients flow into `critic_params` only."""
     groups, next_groups = _groups(batch), _groups(batch, "next_")
     q1, q2, goal_pred = critic_apply(critic_params, *_obs(batch), batch["action"], groups=groups)
-    aux = point_matching(goal_control_points(goal_pred), goal_control_points(batch["goal"]), batch["success"])
+    aux = goal_loss(goal_pred, batch["goal"], batch["success"], config.aux_symmetric)
     metrics = {"critic_aux": aux, "q1": jnp.mean(q1)}
     aux = config.aux_weight * aux
     if config.algo == "bc":
@@ -154,7 +173,7 @@ def actor_loss(actor_params, critic_params, batch, key, hyper: Hyper, apply_rl: 
     mean, log_std, goal_pred = out
     bc = point_matching(action_control_points(squash(mean)), action_control_points(batch["expert_action"]),
                         batch["expert"])
-    aux = point_matching(goal_control_points(goal_pred), goal_control_points(batch["goal"]), batch["success"])
+    aux = goal_loss(goal_pred, batch["goal"], batch["success"], config.aux_symmetric)
     metrics = {"bc": bc, "actor_aux": aux, "log_std": jnp.mean(log_std)}
     aux = config.aux_weight * aux
     if config.algo == "bc":

@@ -13,7 +13,7 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
-from gatac_jax.learn.pointnet2 import Groups, PointNet2, PointNetConfig
+from gatac_jax.learn.pointnet2 import Groups, PointNet2, PointNetConfig, cloud_centroid
 
 ACTION_DIM = 6
 GOAL_DIM = 7  # [qw, qx, qy, qz, tx, ty, tz]
@@ -27,6 +27,15 @@ def _mlp(x, widths, prefix):
     for i, w in enumerate(widths):
         x = nn.relu(nn.Dense(w, kernel_init=_xavier, name=f"{prefix}{i}")(x))
     return x
+
+
+def goal_output(raw: jax.Array, encoder: PointNetConfig, xyz: jax.Array, valid: jax.Array) -> jax.Array:
+    """A goal head's (B, 7) output -> goal: unit quaternion and translation. With a `normalise` encoder the
+    translation is predicted about the cloud's centroid (the encoder's features no longer hold absolute positions,
+    and the grasp lies on the object)."""
+    if encoder.normalise:
+        raw = raw.at[..., 4:].add(cloud_centroid(xyz, valid))
+    return normalise_goal(raw)
 
 
 def normalise_goal(raw: jax.Array) -> jax.Array:
@@ -52,7 +61,7 @@ class Actor(nn.Module):
         mean = nn.Dense(ACTION_DIM, kernel_init=_xavier, name="mean")(h)
         t = jnp.tanh(nn.Dense(ACTION_DIM, kernel_init=_xavier, name="log_std")(h))
         log_std = LOG_STD_MIN + 0.5 * (LOG_STD_MAX - LOG_STD_MIN) * (t + 1.0)
-        goal = normalise_goal(nn.Dense(GOAL_DIM, kernel_init=_xavier, name="goal")(h))
+        goal = goal_output(nn.Dense(GOAL_DIM, kernel_init=_xavier, name="goal")(h), self.encoder, xyz, valid)
         return mean, log_std, goal
 
 
@@ -70,7 +79,8 @@ class Critic(nn.Module):
         x = jnp.concatenate([feat, remaining[:, None]], axis=-1)
         q1 = nn.Dense(1, kernel_init=_xavier, name="q1_out")(_mlp(x, self.hidden, "q1_"))[:, 0]
         q2 = nn.Dense(1, kernel_init=_xavier, name="q2_out")(_mlp(x, self.hidden, "q2_"))[:, 0]
-        goal = normalise_goal(nn.Dense(GOAL_DIM, kernel_init=_xavier, name="goal_out")(_mlp(x, self.hidden, "goal_")))
+        goal = goal_output(nn.Dense(GOAL_DIM, kernel_init=_xavier, name="goal_out")(_mlp(x, self.hidden, "goal_")),
+                           self.encoder, xyz, valid)
         return q1, q2, goal
 
 

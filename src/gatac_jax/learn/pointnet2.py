@@ -40,6 +40,11 @@ class PointNetConfig:
     # costs more than the layers themselves (XLA materialises the broadcast scale per grouped point), so the cpu
     # preset leaves it out there; the group-all layer and the head keep it.
     point_norm: bool = True
+    # Scale-free coordinates (a change beyond GA-DDPG, whose BatchNorm makes its inputs' scale irrelevant): the
+    # relative xyz of each ball divided by the ball's radius, the absolute xyz taken about the cloud's centroid
+    # and divided by CLOUD_SCALE, and the centroid (divided likewise) appended to the pooled feature. Without it
+    # the relative xyz that carry local shape enter SA1 at +-0.02, an order below the absolute xyz beside them.
+    normalise: bool = False
 
     @property
     def feature_size(self) -> int:
@@ -65,6 +70,15 @@ PRESETS = {
         point_norm=False,
     ),
 }
+
+
+CLOUD_SCALE = 0.1  # m: the size of an object's cloud, the unit of the normalised absolute coordinates
+
+
+def cloud_centroid(xyz: jax.Array, valid: jax.Array) -> jax.Array:
+    """Mean of the valid points of clouds xyz (B, N, 3) with valid (B, N): (B, 3) m, zeros for an empty cloud."""
+    w = valid.astype(xyz.dtype)[..., None]
+    return jnp.sum(xyz * w, axis=-2) / jnp.maximum(jnp.sum(w, axis=-2), 1.0)
 
 
 def first_argmax(x: jax.Array) -> jax.Array:
@@ -204,24 +218,34 @@ class PointNet2(nn.Module):
     def __call__(self, xyz, features, valid, groups: Groups | None = None, shared: jax.Array | None = None):
         cfg = self.config
         g = group_indices(cfg, xyz, valid) if groups is None else groups
-        feats = jnp.concatenate([xyz, features], axis=-1)  # absolute xyz is a feature too, as in GA-DDPG
+        # The grouping above is in metres; `normalise` rescales only the features (an isometry and a scale, so
+        # the grouping is the same).
+        if cfg.normalise:
+            centroid = cloud_centroid(xyz, valid)
+            pos = (xyz - centroid[:, None, :]) / CLOUD_SCALE
+            rel_scale1, rel_scale2 = CLOUD_SCALE / cfg.sa1.radius, CLOUD_SCALE / cfg.sa2.radius
+        else:
+            pos, rel_scale1, rel_scale2 = xyz, 1.0, 1.0
+        feats = jnp.concatenate([pos, features], axis=-1)  # absolute xyz is a feature too, as in GA-DDPG
 
-        def grouped(points, point_feats, centres, balls):
+        def grouped(points, point_feats, centres, balls, rel_scale):
             centre_xyz = _take(points, centres)  # (B, M, 3)
-            rel = _take(points, balls) - centre_xyz[:, :, None, :]  # (B, M, K, 3)
+            rel = (_take(points, balls) - centre_xyz[:, :, None, :]) * rel_scale  # (B, M, K, 3)
             return centre_xyz, jnp.concatenate([rel, _take(point_feats, balls)], axis=-1)
 
-        c1, g1 = grouped(xyz, feats, g.centres1, g.balls1)
+        c1, g1 = grouped(pos, feats, g.centres1, g.balls1, rel_scale1)
         if shared is not None:
             g1 = jnp.concatenate([g1, jnp.broadcast_to(shared[:, None, None, :], g1.shape[:3] + shared.shape[-1:])],
                                  axis=-1)
         f1 = masked_max(SharedMLP(cfg.sa1.widths, cfg.point_norm, name="sa1")(g1), g.ok1, axis=2)  # (B, M1, C1)
         v1 = _take(valid, g.centres1)
-        c2, g2 = grouped(c1, f1, g.centres2, g.balls2)
+        c2, g2 = grouped(c1, f1, g.centres2, g.balls2, rel_scale2)
         f2 = masked_max(SharedMLP(cfg.sa2.widths, cfg.point_norm, name="sa2")(g2), g.ok2, axis=2)  # (B, M2, C2)
         v2 = _take(v1, g.centres2)
         g3 = SharedMLP(cfg.global_widths, name="sa3")(jnp.concatenate([c2, f2], axis=-1))
         h = masked_max(g3, v2, axis=1)  # (B, C3)
+        if cfg.normalise:  # where the cloud is, which the centred coordinates no longer say
+            h = jnp.concatenate([h, centroid / CLOUD_SCALE], axis=-1)
         for i, w in enumerate(cfg.fc_widths):
             h = nn.relu(nn.LayerNorm(name=f"fc{i}_norm")(nn.Dense(w, name=f"fc{i}")(h)))
         return h

@@ -13,6 +13,7 @@ from typing import Any
 
 from gatac_jax.config import EnvConfig
 from gatac_jax.learn.agent import AgentConfig
+from gatac_jax.learn.augment import MODES as AUGMENT_MODES
 from gatac_jax.learn.losses import Hyper, LossConfig
 from gatac_jax.learn.pointnet2 import PRESETS
 from gatac_jax.sim.camera import parse_camera
@@ -45,7 +46,8 @@ RESUMABLE_CHANGES = ("updates", "eval_every", "eval_episodes", "checkpoint_every
 
 
 # Fields added after checkpoints were first written, with the value those older runs used.
-FIELDS_ADDED_LATER: dict[str, Any] = {"trigger_z": [0.06, 0.11]}
+FIELDS_ADDED_LATER: dict[str, Any] = {"trigger_z": [0.06, 0.11], "normalise": False, "augment": "none",
+                                       "aux_symmetric": False}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -64,6 +66,12 @@ class TrainConfig:
     aux_weight: float = 0.1
     encoder_lr: float = 3e-3
     head_lr: float = 9e-4
+    # Learner changes beyond GA-DDPG, for every algorithm (docs/results.md measures them): scale-free encoder
+    # inputs (`PointNetConfig.normalise`), mirror augmentation of the batches (`learn/augment.py`), and goal-aux
+    # losses blind to a grasp's half turn about its approach axis (`LossConfig.aux_symmetric`).
+    normalise: bool = False
+    augment: str = "none"
+    aux_symmetric: bool = False
     seed: int = 0
     preset: str = "cpu"  # encoder size (learn/pointnet2.py) and the defaults in PRESET_DEFAULTS
     objects: str = "train"  # train (procedural shapes), ycb, or a mesh file / folder
@@ -126,6 +134,7 @@ class TrainConfig:
              f"dagger-steps must be START STOP with 0 <= START <= STOP, got {self.dagger_steps}")
         need(len(self.trigger_z) == 2 and 0.0 <= self.trigger_z[0] < self.trigger_z[1],
              f"trigger-z must be MIN MAX with 0 <= MIN < MAX, got {self.trigger_z}")
+        need(self.augment in AUGMENT_MODES, f"augment must be one of {', '.join(AUGMENT_MODES)}; got {self.augment!r}")
         parse_camera(self.camera)  # raises ValueError on a bad value
         need(self.camera != "none", "training needs the camera: the policy observes point clouds")
 
@@ -144,8 +153,10 @@ class TrainConfig:
                          trigger_z_range=tuple(self.trigger_z))
 
     def agent_config(self) -> AgentConfig:
-        return AgentConfig(preset=self.preset, loss=LossConfig(algo=self.algo, aux_weight=self.aux_weight),
-                           encoder_lr=self.encoder_lr, head_lr=self.head_lr)
+        return AgentConfig(preset=self.preset, loss=LossConfig(algo=self.algo, aux_weight=self.aux_weight,
+                                                               aux_symmetric=self.aux_symmetric),
+                           encoder_lr=self.encoder_lr, head_lr=self.head_lr, normalise=self.normalise,
+                           augment=self.augment)
 
     def hyper(self) -> Hyper:
         import jax.numpy as jnp
