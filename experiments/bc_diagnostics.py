@@ -161,13 +161,12 @@ def study_offline(args) -> None:
     import optax
 
     from gatac_jax.learn import agent
-    from gatac_jax.learn.networks import Actor, squash
-    from gatac_jax.learn.pointnet2 import PRESETS
+    from gatac_jax.learn.networks import squash
 
     config, carry = load_run(args.run)
     rows, n, split = expert_rows(carry)
     print(f"run's own actor: {closed_loop(config, carry.agent.actor_params)}", flush=True)
-    actor = Actor(PRESETS[config.preset])
+    actor = config.agent_config().actor  # the run's network, its encoder options included
     params = actor.init(jax.random.PRNGKey(0), rows["points"][:1], rows["valid"][:1], rows["remaining"][:1])
     defaults = agent.AgentConfig()  # GA-DDPG's rates, scaled
     opt = agent.optimizer(dataclasses.replace(defaults, encoder_lr=defaults.encoder_lr * args.lr_scale,

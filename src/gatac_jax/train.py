@@ -49,6 +49,8 @@ def parse_args(argv: list[str]) -> tuple[argparse.Namespace, TrainConfig]:
                         "symmetries); beyond GA-DDPG")
     p.add_argument("--aux-symmetric", action=argparse.BooleanOptionalAction, default=None,
                    help="goal-aux loss blind to the grasp's half turn about its approach axis (beyond GA-DDPG)")
+    p.add_argument("--goal-conditioned", action=argparse.BooleanOptionalAction, default=None,
+                   help="the actor's action head also reads its own goal prediction (beyond GA-DDPG)")
     p.add_argument("--seed", type=int, default=d.seed, help=f"PRNG seed (default {d.seed})")
     p.add_argument("--preset", choices=sorted(PRESET_DEFAULTS), default="cpu",
                    help="cpu (default: small encoder, sized for 2 cores) or paper (GA-DDPG's sizes, for a GPU)")
@@ -103,7 +105,7 @@ def parse_args(argv: list[str]) -> tuple[argparse.Namespace, TrainConfig]:
         config = with_preset(
             args.preset, algo=args.algo, q=args.q, alpha=args.alpha, lam=args.lam, seed=args.seed,
             aux_weight=args.aux_weight, normalise=args.normalise, augment=args.augment,
-            aux_symmetric=args.aux_symmetric, encoder_lr=args.encoder_lr, head_lr=args.head_lr,
+            aux_symmetric=args.aux_symmetric, goal_conditioned=args.goal_conditioned, encoder_lr=args.encoder_lr, head_lr=args.head_lr,
             num_envs=args.num_envs, updates=args.updates, batch_size=args.batch_size,
             updates_per_episode=args.updates_per_episode, replay_capacity=args.replay_capacity,
             store_groups=args.store_groups, expert_ratio=args.expert_ratio,

@@ -35,6 +35,7 @@ class AgentConfig:
     critic_grad_clip: float = 0.5
     normalise: bool = False  # scale-free encoder inputs (`PointNetConfig.normalise`)
     augment: str = "none"  # mirror augmentation of every batch (`augment.MODES`)
+    goal_conditioned: bool = False  # the actor's mean reads its predicted goal (`Actor.goal_conditioned`)
 
     def __post_init__(self):
         if self.preset not in PRESETS:
@@ -48,7 +49,7 @@ class AgentConfig:
 
     @property
     def actor(self) -> Actor:
-        return Actor(self.encoder)
+        return Actor(self.encoder, goal_conditioned=self.goal_conditioned)
 
     @property
     def critic(self) -> Critic:

@@ -13,12 +13,15 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
-from gatac_jax.learn.pointnet2 import Groups, PointNet2, PointNetConfig, cloud_centroid
+from gatac_jax.learn.pointnet2 import CLOUD_SCALE, Groups, PointNet2, PointNetConfig, cloud_centroid
+from gatac_jax.sim.geometry import quat_wxyz_to_matrix
 
 ACTION_DIM = 6
 GOAL_DIM = 7  # [qw, qx, qy, qz, tx, ty, tz]
 ACTION_SCALE = (0.06, 0.06, 0.06, math.pi / 6, math.pi / 6, math.pi / 6)  # m, rad
 LOG_STD_MIN, LOG_STD_MAX = -20.0, 2.0  # TAC's range, reached through a tanh
+
+TIME_SCALE = 30.0  # steps: the remaining-steps input of the goal-conditioned action head is divided by this
 
 _xavier = nn.initializers.xavier_uniform()  # GA-DDPG and TAC initialise their Linear layers this way
 
@@ -49,19 +52,31 @@ class Actor(nn.Module):
 
     Returns (mean (B, 6) pre-tanh, log_std (B, 6), goal (B, 7)); the deterministic action is
     `ACTION_SCALE * tanh(mean)`.
+
+    `goal_conditioned` (a change beyond GA-DDPG): the mean also reads the goal head's own prediction, through an
+    MLP of (rotation matrix, translation / CLOUD_SCALE, remaining steps / TIME_SCALE); the expert's action is
+    mostly a function of its goal and the time (docs/results.md). The prediction enters without its gradient, so
+    the goal head is trained by the goal-aux loss alone and keeps its meaning.
     """
 
     encoder: PointNetConfig
     hidden: tuple[int, ...] = (256, 256)
+    goal_conditioned: bool = False
 
     @nn.compact
     def __call__(self, xyz, valid, remaining, groups: Groups | None = None):
         feat = PointNet2(self.encoder, name="encoder")(xyz, jnp.zeros(xyz.shape[:-1] + (0,)), valid, groups)
         h = _mlp(jnp.concatenate([feat, remaining[:, None]], axis=-1), self.hidden, "trunk")
-        mean = nn.Dense(ACTION_DIM, kernel_init=_xavier, name="mean")(h)
+        goal = goal_output(nn.Dense(GOAL_DIM, kernel_init=_xavier, name="goal")(h), self.encoder, xyz, valid)
+        action_in = h
+        if self.goal_conditioned:
+            g = jax.lax.stop_gradient(goal)
+            rot = quat_wxyz_to_matrix(g[:, :4]).reshape(g.shape[0], 9)
+            g_in = jnp.concatenate([rot, g[:, 4:] / CLOUD_SCALE, remaining[:, None] / TIME_SCALE], axis=-1)
+            action_in = jnp.concatenate([h, _mlp(g_in, self.hidden, "goal_cond")], axis=-1)
+        mean = nn.Dense(ACTION_DIM, kernel_init=_xavier, name="mean")(action_in)
         t = jnp.tanh(nn.Dense(ACTION_DIM, kernel_init=_xavier, name="log_std")(h))
         log_std = LOG_STD_MIN + 0.5 * (LOG_STD_MAX - LOG_STD_MIN) * (t + 1.0)
-        goal = goal_output(nn.Dense(GOAL_DIM, kernel_init=_xavier, name="goal")(h), self.encoder, xyz, valid)
         return mean, log_std, goal
 
 

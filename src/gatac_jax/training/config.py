@@ -47,7 +47,7 @@ RESUMABLE_CHANGES = ("updates", "eval_every", "eval_episodes", "checkpoint_every
 
 # Fields added after checkpoints were first written, with the value those older runs used.
 FIELDS_ADDED_LATER: dict[str, Any] = {"trigger_z": [0.06, 0.11], "normalise": False, "augment": "none",
-                                       "aux_symmetric": False}
+                                       "aux_symmetric": False, "goal_conditioned": False}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -68,10 +68,12 @@ class TrainConfig:
     head_lr: float = 9e-4
     # Learner changes beyond GA-DDPG, for every algorithm (docs/results.md measures them): scale-free encoder
     # inputs (`PointNetConfig.normalise`), mirror augmentation of the batches (`learn/augment.py`), and goal-aux
-    # losses blind to a grasp's half turn about its approach axis (`LossConfig.aux_symmetric`).
+    # losses blind to a grasp's half turn about its approach axis (`LossConfig.aux_symmetric`), and an action head
+    # that reads the predicted goal (`Actor.goal_conditioned`).
     normalise: bool = False
     augment: str = "none"
     aux_symmetric: bool = False
+    goal_conditioned: bool = False
     seed: int = 0
     preset: str = "cpu"  # encoder size (learn/pointnet2.py) and the defaults in PRESET_DEFAULTS
     objects: str = "train"  # train (procedural shapes), ycb, or a mesh file / folder
@@ -156,7 +158,7 @@ class TrainConfig:
         return AgentConfig(preset=self.preset, loss=LossConfig(algo=self.algo, aux_weight=self.aux_weight,
                                                                aux_symmetric=self.aux_symmetric),
                            encoder_lr=self.encoder_lr, head_lr=self.head_lr, normalise=self.normalise,
-                           augment=self.augment)
+                           augment=self.augment, goal_conditioned=self.goal_conditioned)
 
     def hyper(self) -> Hyper:
         import jax.numpy as jnp
