@@ -16,6 +16,8 @@ and reports the BC point-matching loss (m, mean L1 over the 6 control points, as
             the expert action, trained on the expert rows, then driven closed loop on the YCB proxies (10 episodes
             each) with the true goal of every step (the expert's grasp in the current hand frame) and the env's
             point-cloud trigger deciding when to close, as for the real policy.
+  goal_error  the actor's goal-head error per episode step on the YCB proxies (held out from training): along
+            the expert's episodes against its goal, and along the policy's against the nearest grasp of the set.
   trainer   the trainer's own update (`agent.update` on half-expert / half-online batches, --algo) from scratch on
             both final buffers, with the run's config, then the same closed-loop success.
 
@@ -25,6 +27,7 @@ Usage (docs/results.md lists what each gave):
   python experiments/bc_diagnostics.py trainer RUN --algo tac --updates 3000
   python experiments/bc_diagnostics.py failures RUN
   python experiments/bc_diagnostics.py privileged RUN --updates 4000
+  python experiments/bc_diagnostics.py goal_error RUN
 """
 
 from __future__ import annotations
@@ -91,6 +94,20 @@ def fit_adam(loss, params, train_rows: int, steps: int, batch: int = 256):
     return fit(params, opt.init(params), jax.random.PRNGKey(1))[0]
 
 
+def with_overrides(config, assignments: list[str]):
+    """`config` with FIELD=VALUE assignments (--set) of TrainConfig fields, values parsed as JSON (else str)."""
+    import json
+
+    changes = {}
+    for item in assignments:
+        name, _, value = item.partition("=")
+        try:
+            changes[name] = json.loads(value)
+        except json.JSONDecodeError:
+            changes[name] = value
+    return dataclasses.replace(config, **changes)
+
+
 def study_features(args) -> None:
     import flax.linen as nn
     import jax
@@ -149,9 +166,11 @@ def closed_loop(config, actor_params) -> str:
     from gatac_jax.objects import ycb
     from gatac_jax.training.trainer import PolicyEvaluator
 
-    if not hasattr(closed_loop, "evaluator"):  # one compiled evaluation per process
-        closed_loop.evaluator = PolicyEvaluator(dataclasses.replace(config, seed=0), ycb.proxies())
-    success = closed_loop.evaluator.run(actor_params, 10, seed=1000)["success"]
+    evaluators = closed_loop.__dict__.setdefault("evaluators", {})  # one compiled evaluation per network
+    key = config.agent_config()
+    if key not in evaluators:
+        evaluators[key] = PolicyEvaluator(dataclasses.replace(config, seed=0), ycb.proxies())
+    success = evaluators[key].run(actor_params, 10, seed=1000)["success"]
     return f"YCB {success.mean():.3f} {np.round(success, 1).tolist()}"
 
 
@@ -163,31 +182,42 @@ def study_offline(args) -> None:
     from gatac_jax.learn import agent
     from gatac_jax.learn.networks import squash
 
-    config, carry = load_run(args.run)
+    from gatac_jax.learn import augment, losses
+
+    run_config, carry = load_run(args.run)
+    config = with_overrides(run_config, args.set)
     rows, n, split = expert_rows(carry)
-    print(f"run's own actor: {closed_loop(config, carry.agent.actor_params)}", flush=True)
-    actor = config.agent_config().actor  # the run's network, its encoder options included
+    if args.own:
+        print(f"run's own actor: {closed_loop(run_config, carry.agent.actor_params)}", flush=True)
+    agent_config = config.agent_config()
+    actor = agent_config.actor  # the run's network with the --set options
     params = actor.init(jax.random.PRNGKey(0), rows["points"][:1], rows["valid"][:1], rows["remaining"][:1])
     defaults = agent.AgentConfig()  # GA-DDPG's rates, scaled
     opt = agent.optimizer(dataclasses.replace(defaults, encoder_lr=defaults.encoder_lr * args.lr_scale,
                                               head_lr=defaults.head_lr * args.lr_scale))
 
-    def loss(params, batch):
+    def loss(params, batch, key=None):
+        if key is not None:
+            batch = augment.augment_batch(batch, key, agent_config.augment)
         mean, _, goal = actor.apply(params, batch["points"], batch["valid"], batch["remaining"])
         bc = bc_loss(squash(mean), batch)
-        return bc + args.aux_weight * goal_loss(goal, batch), bc
+        aux = losses.goal_loss(goal, batch["goal"], batch["success"], agent_config.loss.aux_symmetric)
+        return bc + args.aux_weight * aux, bc
 
     @jax.jit
-    def chunk(params, state, key):
+    def chunk(params, state, ema, key):
         def one(carry, k):
-            params, state = carry
+            params, state, ema = carry
             idx = jax.random.randint(k, (config.batch_size,), 0, split)
-            (_, bc), grads = jax.value_and_grad(loss, has_aux=True)(params, {f: v[idx] for f, v in rows.items()})
+            (_, bc), grads = jax.value_and_grad(loss, has_aux=True)(params, {f: v[idx] for f, v in rows.items()},
+                                                                    jax.random.fold_in(k, 1))
             updates, state = opt.update(grads, state, params)
-            return (optax.apply_updates(params, updates), state), bc
+            params = optax.apply_updates(params, updates)
+            ema = jax.tree.map(lambda e, p: e + (1.0 - args.ema) * (p - e), ema, params)
+            return (params, state, ema), bc
 
-        (params, state), bc = jax.lax.scan(one, (params, state), jax.random.split(key, CHUNK))
-        return params, state, jnp.mean(bc)
+        (params, state, ema), bc = jax.lax.scan(one, (params, state, ema), jax.random.split(key, CHUNK))
+        return params, state, ema, jnp.mean(bc)
 
     def held_out(params):
         total = 0.0
@@ -196,14 +226,17 @@ def study_offline(args) -> None:
             total += float(loss(params, {f: v[lo:hi] for f, v in rows.items()})[1]) * (hi - lo)
         return total / (n - split)
 
-    state, t0 = opt.init(params), time.perf_counter()
+    state, ema, t0 = opt.init(params), params, time.perf_counter()
     for i in range(args.updates // CHUNK):
-        params, state, bc = chunk(params, state, jax.random.fold_in(jax.random.PRNGKey(1), i))
+        params, state, ema, bc = chunk(params, state, ema, jax.random.fold_in(jax.random.PRNGKey(1), i))
         done = (i + 1) * CHUNK
         if done in args.eval_at:
             print(f"aux {args.aux_weight:g}, lr x{args.lr_scale:g}, {done} updates: batch BC {float(bc):.4f} m, "
                   f"held-out BC {held_out(params):.4f} m, {closed_loop(config, params)} "
                   f"({time.perf_counter() - t0:.0f} s)", flush=True)
+            if args.ema:
+                print(f"  EMA {args.ema:g} of the weights: held-out BC {held_out(ema):.4f} m, "
+                      f"{closed_loop(config, ema)}", flush=True)
 
 
 def ycb_env(config):
@@ -328,6 +361,71 @@ def study_privileged(args) -> None:
           f"{np.round(by_object, 1).tolist()}, median steps {np.median(np.asarray(steps)):.0f}")
 
 
+def study_goal_error(args) -> None:
+    """The actor's goal-head error per episode step on the held-out YCB proxies (10 episodes each): with the
+    expert acting, against the grasp it pursues (its goal label); with the run's deterministic policy acting,
+    against the nearest grasp of the object's set. Point matching on the rotz control points (m), the nearer of a
+    grasp and its half-turned twin (both are in every set)."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from gatac_jax.env.grasp import POLICY
+    from gatac_jax.expert.policy import Expert
+    from gatac_jax.learn import losses
+    from gatac_jax.sim import control
+    from gatac_jax.training.trainer import make_act
+
+    config, carry = load_run(args.run)
+    env, expert = ycb_env(config)
+    actor = config.agent_config().actor
+    params = carry.agent.actor_params
+    act = make_act(config, params, deterministic=True)
+
+    def error_to(pred, goals, valid):
+        """(B, 7) predictions, (B, G, 7) candidate goals with valid (B, G) -> (B,) error to the nearest."""
+        b, g = goals.shape[:2]
+        p = losses.goal_control_points(pred)[:, None]  # (B, 1, 6, 3)
+        c = losses.goal_control_points(goals.reshape(b * g, 7)).reshape(b, g, 6, 3)
+        d = jnp.minimum(jnp.mean(jnp.sum(jnp.abs(p - c), -1), -1),
+                        jnp.mean(jnp.sum(jnp.abs(p - c[:, :, losses.FLIPPED_POINTS]), -1), -1))
+        return jnp.min(jnp.where(valid, d, jnp.inf), axis=1)
+
+    def all_goals(state):
+        rots, poss = expert._world_grasps(state)
+        hand_pos, hand_rot = control.hand_pose(state.data, env.index)
+        return jax.vmap(lambda r, p: Expert.goal(hand_pos, hand_rot, p, r))(rots, poss)
+
+    @jax.jit
+    def episodes(keys, object_ids, expert_acts: bool):
+        state = jax.vmap(env.reset)(keys, object_ids)
+        grasp_ids = expert.ensure_grasps(state, jnp.full(keys.shape[:1], -1, jnp.int32))
+
+        def body(state, key):
+            acting = (state.info["phase"] == POLICY) & ~state.done
+            obs = state.obs
+            pred = actor.apply(params, obs["points"], obs["valid"], obs["remaining_steps"])[2]
+            if expert_acts:
+                action, goal, at_grasp = jax.vmap(expert.act)(state, grasp_ids)
+                err = error_to(pred, goal[:, None], jnp.ones((goal.shape[0], 1), bool))
+                state = jax.vmap(env.step)(state, action, at_grasp, False)
+            else:
+                err = error_to(pred, jax.vmap(all_goals)(state), expert.grasp_valid[state.info["object_id"]])
+                state = jax.vmap(env.step)(state, act(obs, key))
+            return state, (err, acting)
+
+        _, (err, acting) = jax.lax.scan(body, state, jax.random.split(keys[0], env.config.horizon))
+        return err, acting
+
+    k, per_object = env.num_objects, 10
+    ids = jnp.asarray(np.arange(k * per_object) % k, jnp.int32)
+    keys = jax.random.split(jax.random.PRNGKey(1000), ids.size)
+    for name, expert_acts in (("expert acting, vs its goal", True), ("policy acting, vs the nearest grasp", False)):
+        err, acting = (np.asarray(x) for x in episodes(keys, ids, expert_acts))
+        cells = [f"{t}:{np.median(err[t][acting[t]]):.3f}" for t in range(0, env.config.horizon, 3) if acting[t].any()]
+        print(f"goal error by step ({name}; median m, {int(acting[0].sum())} episodes): {' '.join(cells)}")
+
+
 def study_trainer(args) -> None:
     import jax
     import jax.numpy as jnp
@@ -361,12 +459,16 @@ def study_trainer(args) -> None:
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("study", choices=("features", "offline", "trainer", "failures", "privileged"))
+    p.add_argument("study", choices=("features", "offline", "trainer", "failures", "privileged", "goal_error"))
     p.add_argument("run", help="a run folder with a checkpoint (python -m gatac_jax.train --out RUN)")
     p.add_argument("--updates", type=int, default=None, help="updates (features, privileged: 4000 MLP steps; else 3000)")
     p.add_argument("--eval-at", default=None, help="comma-separated update counts to report (default: every 1000)")
     p.add_argument("--aux-weight", type=float, default=1.0, help="offline: goal-aux weight")
     p.add_argument("--lr-scale", type=float, default=1.0, help="offline: learning rates x GA-DDPG's 1e-3 / 3e-4")
+    p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
+                   help="offline: a TrainConfig field for the fresh actor, e.g. normalise=true, augment=mirror")
+    p.add_argument("--ema", type=float, default=0.0, help="offline: also evaluate an EMA of the weights (decay)")
+    p.add_argument("--own", action="store_true", help="offline: also evaluate the run's own actor first")
     p.add_argument("--algo", default="tac", choices=("bc", "ddpg", "tac"), help="trainer: the loss")
     args = p.parse_args()
     args.updates = args.updates or (4000 if args.study in ("features", "privileged") else 3000)
@@ -376,7 +478,7 @@ def main() -> None:
                     else set(range(1000, args.updates + 1, 1000)) | {args.updates // CHUNK * CHUNK})
     enable_compilation_cache()
     {"features": study_features, "offline": study_offline, "trainer": study_trainer,
-     "failures": study_failures, "privileged": study_privileged}[args.study](args)
+     "failures": study_failures, "privileged": study_privileged, "goal_error": study_goal_error}[args.study](args)
 
 
 if __name__ == "__main__":

@@ -120,3 +120,18 @@ def test_update_with_augmentation_and_normalise_is_finite_and_uses_the_key(batch
     assert all(bool(jnp.all(jnp.isfinite(x))) for x in jax.tree.leaves(s1.actor_params))
     # Different reflections of the same batch (other keys) give a different actor loss.
     assert float(m1["bc"]) != float(m2["bc"])
+
+
+def test_goal_conditioned_mean_reads_the_goal_prediction_without_its_gradient(batch):
+    xyz, valid, remaining = batch["points"][:4], batch["valid"][:4], batch["remaining"][:4]
+    for conditioned in (False, True):
+        actor = Actor(pointnet2.PRESETS["cpu"], goal_conditioned=conditioned)
+        params = actor.init(jax.random.PRNGKey(0), xyz, valid, remaining)
+        moved = jax.tree.map(lambda x: x, params)
+        moved["params"]["goal"]["bias"] = params["params"]["goal"]["bias"] + 0.05
+        mean, _, _ = actor.apply(params, xyz, valid, remaining)
+        mean_moved, _, _ = actor.apply(moved, xyz, valid, remaining)
+        changed = float(jnp.max(jnp.abs(mean - mean_moved)))
+        assert (changed > 1e-5) == conditioned
+        grads = jax.grad(lambda p: jnp.sum(actor.apply(p, xyz, valid, remaining)[0]))(params)
+        np.testing.assert_array_equal(grads["params"]["goal"]["bias"], 0.0)

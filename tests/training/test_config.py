@@ -56,3 +56,18 @@ def test_the_terminal_row_is_the_last_step_that_executed_an_action():
     policy_step = jnp.array([[1, 1, 0], [1, 1, 0], [1, 1, 0], [0, 1, 0], [0, 1, 0]], bool)
     last = _last_policy_step(policy_step)
     assert last.astype(int).tolist() == [[0, 0, 0], [0, 0, 0], [1, 0, 0], [0, 0, 0], [0, 1, 0]]
+
+
+def test_learner_options_reach_the_agent_and_older_checkpoints_load_without_them():
+    mine = with_preset("cpu", normalise=True, augment="mirror", aux_symmetric=True, goal_conditioned=True)
+    agent_config = mine.agent_config()
+    assert agent_config.encoder.normalise and agent_config.actor.encoder.normalise
+    assert (agent_config.augment, agent_config.loss.aux_symmetric, agent_config.actor.goal_conditioned) == (
+        "mirror", True, True)
+    assert TrainConfig.from_dict(mine.to_dict()) == mine
+    new_fields = ("normalise", "augment", "aux_symmetric", "goal_conditioned")
+    older = TrainConfig.from_dict({k: v for k, v in mine.to_dict().items() if k not in new_fields})
+    assert (older.normalise, older.augment, older.aux_symmetric, older.goal_conditioned) == (
+        False, "none", False, False)
+    with pytest.raises(ValueError, match="augment"):
+        with_preset("cpu", augment="rotate")

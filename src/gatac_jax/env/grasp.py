@@ -214,12 +214,15 @@ class GraspEnv:
         return data.qpos[i : i + 3], data.qpos[i + 3 : i + 7]
 
     def step(self, state: State, action: jax.Array, close: jax.Array | bool = False,
-             use_trigger: jax.Array | bool = True) -> State:
+             use_trigger: jax.Array | bool = True, observe: bool = True) -> State:
         """Advances one 0.15 s action. `action` (6,) = [dx, dy, dz, rx, ry, rz] in the hand frame (m, rad, 'sxyz');
         it is clipped to the limits, and ignored during the scripted close and lift.
 
         `close` (a scripted expert at its grasp) ends the policy phase after this action; `use_trigger` False
-        ignores the point-cloud grasp trigger for this step (an expert decides when to close itself)."""
+        ignores the point-cloud grasp trigger for this step (an expert decides when to close itself).
+        `observe` (static) False skips the wrist camera and keeps the last observation, for steps known to be
+        scripted (no policy reads them, and the trigger acts only in the policy phase): `episodes.py` steps the
+        batch's close-and-lift tail so."""
         cfg, idx = self.config, self.index
         data, info = state.data, state.info
         model = self.model(info["object_id"])
@@ -249,9 +252,12 @@ class GraspEnv:
         fell = in_policy & (obj_z < TABLE_TOP_Z)
         step_count = info["step"] + in_policy.astype(jnp.int32)
         key, k_obs = jax.random.split(info["key"])
-        obs_info, obs = self._observe(model, new_data, dict(info, step=step_count, key=key), k_obs)
-        trigger = cfg.grasp_trigger & use_trigger & pointcloud.cage_trigger(
-            obs["points"], obs["valid"], cfg.trigger_min_points, cfg.trigger_z_range)
+        if observe:
+            obs_info, obs = self._observe(model, new_data, dict(info, step=step_count, key=key), k_obs)
+            trigger = cfg.grasp_trigger & use_trigger & pointcloud.cage_trigger(
+                obs["points"], obs["valid"], cfg.trigger_min_points, cfg.trigger_z_range)
+        else:
+            obs_info, obs, trigger = dict(info, step=step_count, key=key), state.obs, False
         policy_over = in_policy & ~fell & ((step_count >= cfg.horizon) | trigger | close)
         scripted_count = info["scripted_count"] + (in_close | in_lift).astype(jnp.int32)
         lift_done = in_lift & (scripted_count >= cfg.close_steps + cfg.lift_steps)
@@ -294,6 +300,21 @@ class GraspEnv:
         remaining = jnp.maximum(cfg.horizon - info["step"], 0).astype(jnp.float32)
         obs = {"points": points, "valid": valid, "empty": ~valid[0], "remaining_steps": remaining}
         return dict(info, cloud=cloud), obs
+
+
+def scripted_tail(env: GraspEnv, states: State) -> State:
+    """Steps a batch (leading axis B) through the close-and-lift steps that follow its first `horizon` steps.
+
+    After `horizon` steps of a batch that started together, no env is in its policy phase any more (each took at
+    most one policy action per step), so what is left is scripted: the actions are ignored, and the camera is
+    skipped (`step(observe=False)`), which is most of a step's cost beside the physics. The result equals stepping
+    on with the camera, except for the observations, which keep their last values.
+    """
+    step = jax.vmap(functools.partial(env.step, observe=False))
+    actions = jnp.zeros(states.done.shape + (6,))
+    states, _ = jax.lax.scan(lambda s, _: (step(s, actions), None), states, None,
+                             length=env.config.close_steps + env.config.lift_steps)
+    return states
 
 
 class AutoReset:

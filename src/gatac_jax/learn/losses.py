@@ -92,7 +92,7 @@ def point_matching(points_a: jax.Array, points_b: jax.Array, mask: jax.Array) ->
 
 
 # The rotz control points of a grasp turned by pi about its approach axis: the two fingers' points swap.
-_FLIPPED = jnp.array([0, 1, 3, 2, 5, 4])
+FLIPPED_POINTS = jnp.array([0, 1, 3, 2, 5, 4])
 
 
 def goal_loss(goal_pred: jax.Array, goal: jax.Array, mask: jax.Array, symmetric: bool) -> jax.Array:
@@ -101,7 +101,7 @@ def goal_loss(goal_pred: jax.Array, goal: jax.Array, mask: jax.Array, symmetric:
     pred, target = goal_control_points(goal_pred), goal_control_points(goal)
     per_row = jnp.mean(jnp.sum(jnp.abs(pred - target), axis=-1), axis=-1)
     if symmetric:
-        flipped = jnp.mean(jnp.sum(jnp.abs(pred - target[:, _FLIPPED]), axis=-1), axis=-1)
+        flipped = jnp.mean(jnp.sum(jnp.abs(pred - target[:, FLIPPED_POINTS]), axis=-1), axis=-1)
         per_row = jnp.minimum(per_row, flipped)
     return masked_mean(per_row, mask)
 

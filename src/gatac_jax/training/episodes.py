@@ -22,7 +22,7 @@ from collections.abc import Callable
 import jax
 import jax.numpy as jnp
 
-from gatac_jax.env.grasp import GraspEnv, State
+from gatac_jax.env.grasp import GraspEnv, State, scripted_tail
 from gatac_jax.expert.policy import Expert
 from gatac_jax.expert.rollout import DartConfig, dart_action
 
@@ -50,8 +50,9 @@ def training_episodes(env: GraspEnv, expert: Expert, act: ActFn, keys: jax.Array
     """One episode in each of B envs. keys (B, 2), object_ids (B,), expert_iteration () bool (traced).
 
     Returns (rows, row_mask, stats): rows maps every `replay.transition_spec` field to (T * B, ...) arrays
-    (T = env.config.steps_per_episode, time-major), row_mask (T * B,) marks the real transitions (steps that
-    executed an action), stats holds per-env success (B,), fell (B,), steps (B,) and the counts of rows.
+    (T = env.config.horizon, time-major: only the first `horizon` steps can execute actions; the scripted tail
+    after them runs in `grasp.scripted_tail`), row_mask (T * B,) marks the real transitions (steps that executed
+    an action), stats holds per-env success (B,), fell (B,), steps (B,) and the counts of rows.
     """
     cfg = env.config
     batch = keys.shape[0]
@@ -60,7 +61,7 @@ def training_episodes(env: GraspEnv, expert: Expert, act: ActFn, keys: jax.Array
     grasp_ids = expert.ensure_grasps(state, jnp.full((batch,), -1, jnp.int32))
     init_steps = jax.vmap(lambda k: jax.random.randint(k, (), 0, expert_init_max + 1))(split[:, 1])
     init_steps = jnp.where(expert_iteration, cfg.steps_per_episode, init_steps)
-    step_keys = jax.random.split(split[0, 2], cfg.steps_per_episode)
+    step_keys = jax.random.split(split[0, 2], cfg.steps_per_episode)[:cfg.horizon]
 
     def body(state: State, key):
         k_act, k_dart, k_dagger = jax.random.split(key, 3)
@@ -97,6 +98,7 @@ def training_episodes(env: GraspEnv, expert: Expert, act: ActFn, keys: jax.Array
         return next_state, row
 
     state, rows = jax.lax.scan(body, state, step_keys)
+    state = scripted_tail(env, state)
     success = state.info["success"]
     mask = rows.pop("policy_step")
     terminal = _last_policy_step(mask)
@@ -115,11 +117,12 @@ def policy_episodes(env: GraspEnv, act: ActFn, keys: jax.Array, object_ids: jax.
     Returns per env success (B,), fell (B,), steps (B,) policy steps taken and reset_ok (B,).
     """
     state = jax.vmap(env.reset)(keys, object_ids)
-    step_keys = jax.random.split(jax.random.fold_in(keys[0], 1), env.config.steps_per_episode)
+    step_keys = jax.random.split(jax.random.fold_in(keys[0], 1), env.config.steps_per_episode)[:env.config.horizon]
 
     def body(state: State, key):
         return jax.vmap(env.step)(state, act(state.obs, key)), None
 
     state, _ = jax.lax.scan(body, state, step_keys)
+    state = scripted_tail(env, state)
     return {"success": state.info["success"], "fell": state.info["fell"], "steps": state.info["step"],
             "reset_ok": state.info["reset_ok"]}
