@@ -1,9 +1,7 @@
 <!--
   Franka Emika Panda (7-DoF arm + parallel gripper), hand-authored from primitives for MJX.
   Every number's source is listed in README.md beside this file. Units: metres, kilograms, radians.
-  Geom groups: 2 = geometry the wrist camera's rays test (hand and fingers, and the target object, added by
-    sim/scene.py); 0 = the arm links, which cannot stand between the wrist camera and anything ahead of it, so rays
-    skip them. Collision bits:
+  Geom groups: 0 = geometry the wrist camera sees (arm, hand, fingers). Collision bits:
     contype 4 / conaffinity 1 on the hand and fingers (they touch the table, bit 1, and the object, which lists bit 4);
     the arm links only occlude rays (contype = conaffinity = 0), as in menagerie's MJX Panda.
 -->
@@ -20,7 +18,7 @@
         <position kp="2000" kv="24" forcerange="-250 250"/>
       </default>
       <default class="panda_hand_collision">
-        <geom contype="4" conaffinity="1" condim="3" friction="1 0.005 0.0001" group="2"
+        <geom contype="4" conaffinity="1" condim="3" friction="1 0.005 0.0001"
               solref="0.01 1" solimp="0.95 0.99 0.001" material="panda_black"/>
       </default>
       <default class="panda_finger">

@@ -7,7 +7,7 @@ import pytest
 
 from gatac_jax.config import EnvConfig
 from gatac_jax.env import oracle
-from gatac_jax.env.grasp import CLOSE, LIFT, POLICY, AutoReset, GraspEnv
+from gatac_jax.env.grasp import CLOSE, LIFT, POLICY, AutoReset, GraspEnv, scripted_tail
 from gatac_jax.sim import control, geometry, objects
 from gatac_jax.sim.camera import CameraConfig
 from gatac_jax.sim.scene import TABLE_TOP_Z
@@ -122,6 +122,30 @@ def test_side_grasp_lifts_the_can(can):
     state = run_oracle(can, can.reset(can.keys(4)), grasp)
     assert bool(state.done.all())
     assert bool(state.info["success"].all()), np.asarray(can.object_pose(state.data)[0])
+
+
+def test_the_scripted_tail_without_the_camera_equals_stepping_on_with_it(can):
+    """After the horizon steps, `scripted_tail` (no camera, actions ignored) ends every episode as the ordinary
+    steps do: same physics, same success; only the observation keeps its last value."""
+    def grasp(obj_pos, obj_quat):
+        del obj_quat
+        return oracle.side_grasp(obj_pos, obj_pos[2] + 0.01)
+
+    state = can.reset(can.keys(4))
+    grasp_pos, grasp_rot = jax.vmap(grasp)(*can.object_pose(state.data))
+    state = can.with_hand_pose(state, *jax.vmap(oracle.standoff_pose)(grasp_pos, grasp_rot))
+    act = jax.jit(jax.vmap(oracle.oracle_action))
+    for _ in range(CONFIG.horizon):
+        state = can.step(state, act(*can.hand_pose(state.data), grasp_pos, grasp_rot))
+    assert not bool((state.info["phase"] == POLICY).any())
+    stepped = state
+    for _ in range(CONFIG.close_steps + CONFIG.lift_steps):
+        stepped = can.step(stepped, jnp.ones((BATCH, 6)))  # actions are ignored in the scripted phases
+    tail = jax.jit(lambda s: scripted_tail(can.env, s))(state)
+    assert bool(tail.done.all()) and bool(tail.info["success"].all())
+    np.testing.assert_array_equal(np.asarray(tail.info["success"]), np.asarray(stepped.info["success"]))
+    np.testing.assert_allclose(np.asarray(tail.data.qpos), np.asarray(stepped.data.qpos), atol=1e-3)
+    np.testing.assert_array_equal(np.asarray(tail.obs["points"]), np.asarray(state.obs["points"]))
 
 
 def test_episode_phases_and_no_success_without_a_grasp(box):

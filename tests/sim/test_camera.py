@@ -59,11 +59,11 @@ def test_an_interposed_geom_occludes_the_object(box_env):
     state = looking_state(box_env, (-0.15, 0.0, 0.25))
     obj_pos, _ = box_env.object_pose(state.data)
     spec = scene.build_spec(objects.TEST_BOX)
-    # A plate halfway between camera and object, visible to rays (the camera's group), colliding with nothing.
+    # A plate halfway between camera and object, visible to rays (group 0), colliding with nothing.
     hand_pos = np.asarray(state.data.xpos[box_env.index.hand_body])
     centre = 0.5 * (hand_pos + np.asarray(obj_pos))
     spec.worldbody.add_geom(type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.08, 0.08, 0.002], pos=centre.tolist(),
-                            contype=0, conaffinity=0, group=scene.CAMERA_GROUP, rgba=[0.5, 0.5, 0.5, 1])
+                            contype=0, conaffinity=0, group=0, rgba=[0.5, 0.5, 0.5, 1])
     model = spec.compile()
     index = scene.index_model(model)
     mx = scene.put_model(model)

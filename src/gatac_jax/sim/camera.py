@@ -5,12 +5,10 @@ A pinhole grid of H x W rays (vertical FOV 90 deg, near 0.035 m, far 2.0 m; GA-D
 direction ((cy - v) / f, (u - cx) / f, 1): image right is hand +y, image down is hand -x, depth is hand +z. Because
 the direction's z component is 1, the ray parameter `mjx.ray` returns is the z-depth.
 
-Rays test geom group `scene.CAMERA_GROUP` only: the fingers and the target object. The table and the arm links
-cannot stand between the wrist camera and the object (the object rests on the table; the arm is behind the camera),
-so leaving them out changes no hit and saves the rays' tests against them (MJX selects the tested geoms when it
-traces). Rays skip the hand body itself: the camera sits inside the palm capsule, which would otherwise blind it.
-The fingers occlude for real, since a ray stops at the first geom it hits; a hit counts as a point only if that
-geom belongs to the target object (segmentation).
+Rays see geom group 0 only (robot links, fingers, table, object; the floor is group 1, so it costs nothing) and skip
+the hand body itself: the camera sits inside the palm capsule, which would otherwise blind it. Every other geom
+occludes for real, since a ray stops at the first geom it hits; a hit counts as a point only if that geom belongs
+to the target object (segmentation).
 """
 
 from __future__ import annotations
@@ -23,10 +21,10 @@ import jax.numpy as jnp
 import numpy as np
 from mujoco import mjx
 
-from gatac_jax.sim.scene import CAMERA_GROUP, SceneIndex
+from gatac_jax.sim.scene import SceneIndex
 
 CAMERA_OFFSET = (0.036, 0.0, 0.036)  # m, in the hand frame
-VISIBLE_GROUPS = tuple(int(g == CAMERA_GROUP) for g in range(6))
+VISIBLE_GROUPS = (1, 0, 0, 0, 0, 0)
 
 
 @dataclasses.dataclass(frozen=True)

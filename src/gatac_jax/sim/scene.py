@@ -28,10 +28,6 @@ FINGER_JOINTS = ("finger_joint1", "finger_joint2")
 ARM_ACTUATORS = tuple(f"actuator{i}" for i in range(1, 8))
 
 # Collision bits (see the MJCF headers): table 1, object 2, hand/fingers 4, floor 8.
-# The geom group the wrist camera's rays test (`sim/camera.py`): the hand, the fingers and the target object. The
-# table and the arm links are left out: neither can lie between the wrist camera and the object (the object rests
-# on the table, the arm is behind the camera), so testing them would only cost rays.
-CAMERA_GROUP = 2
 OBJECT_CONTYPE = 2
 OBJECT_CONAFFINITY = 1 | 4 | 8
 
@@ -108,7 +104,7 @@ def add_object_body(spec: mujoco.MjSpec, obj: ObjectSpec, pos: tuple[float, floa
             solref=[0.01, 1.0],
             solimp=[0.95, 0.99, 0.001, 0.5, 2.0],
             rgba=[0.85, 0.35, 0.2, 1.0],
-            group=CAMERA_GROUP,
+            group=0,
         )
     return body
 
