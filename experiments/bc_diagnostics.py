@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import functools
 import time
 
 from gatac_jax.jax_setup import enable_compilation_cache
@@ -396,7 +397,7 @@ def study_goal_error(args) -> None:
         hand_pos, hand_rot = control.hand_pose(state.data, env.index)
         return jax.vmap(lambda r, p: Expert.goal(hand_pos, hand_rot, p, r))(rots, poss)
 
-    @jax.jit
+    @functools.partial(jax.jit, static_argnums=2)
     def episodes(keys, object_ids, expert_acts: bool):
         state = jax.vmap(env.reset)(keys, object_ids)
         grasp_ids = expert.ensure_grasps(state, jnp.full(keys.shape[:1], -1, jnp.int32))
@@ -408,7 +409,7 @@ def study_goal_error(args) -> None:
             if expert_acts:
                 action, goal, at_grasp = jax.vmap(expert.act)(state, grasp_ids)
                 err = error_to(pred, goal[:, None], jnp.ones((goal.shape[0], 1), bool))
-                state = jax.vmap(env.step)(state, action, at_grasp, False)
+                state = jax.vmap(env.step)(state, action, at_grasp, jnp.zeros_like(at_grasp))
             else:
                 err = error_to(pred, jax.vmap(all_goals)(state), expert.grasp_valid[state.info["object_id"]])
                 state = jax.vmap(env.step)(state, act(obs, key))

@@ -306,9 +306,9 @@ def scripted_tail(env: GraspEnv, states: State) -> State:
     """Steps a batch (leading axis B) through the close-and-lift steps that follow its first `horizon` steps.
 
     After `horizon` steps of a batch that started together, no env is in its policy phase any more (each took at
-    most one policy action per step), so what is left is scripted: the actions are ignored, and the camera is
-    skipped (`step(observe=False)`), which is most of a step's cost beside the physics. The result equals stepping
-    on with the camera, except for the observations, which keep their last values.
+    most one policy action per step), so what is left is scripted: the actions are ignored and the camera is
+    skipped (`step(observe=False)`). The result equals stepping on with the camera, except for the observations,
+    which keep their last values.
     """
     step = jax.vmap(functools.partial(env.step, observe=False))
     actions = jnp.zeros(states.done.shape + (6,))

@@ -61,6 +61,7 @@ def training_episodes(env: GraspEnv, expert: Expert, act: ActFn, keys: jax.Array
     grasp_ids = expert.ensure_grasps(state, jnp.full((batch,), -1, jnp.int32))
     init_steps = jax.vmap(lambda k: jax.random.randint(k, (), 0, expert_init_max + 1))(split[:, 1])
     init_steps = jnp.where(expert_iteration, cfg.steps_per_episode, init_steps)
+    # The first `horizon` keys of the full-length split: the draws of every step stay those of a whole-episode scan.
     step_keys = jax.random.split(split[0, 2], cfg.steps_per_episode)[:cfg.horizon]
 
     def body(state: State, key):
