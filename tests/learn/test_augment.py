@@ -1,5 +1,7 @@
 """Mirror augmentation, normalised encoder inputs and the flip-symmetric goal loss."""
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -63,11 +65,8 @@ def test_draw_signs_per_mode():
 
 def test_symmetric_goal_loss_ignores_the_half_turn(batch):
     mask = jnp.ones(batch["goal"].shape[0], bool)
-    half_turn = jnp.array([0.0, 0.0, 0.0, 1.0])  # wxyz: pi about z
-
-    def turned(goal):  # the grasp turned by pi about its own approach axis: q * (0, 0, 0, 1)
+    def turned(goal):  # the grasp turned by pi about its own approach axis: q * (0, 0, 0, 1), wxyz
         w, x, y, z = goal[:, 0], goal[:, 1], goal[:, 2], goal[:, 3]
-        assert half_turn[3] == 1.0
         return jnp.concatenate([jnp.stack([-z, y, -x, w], axis=-1), goal[:, 4:]], axis=-1)
 
     flipped = turned(batch["goal"])
@@ -81,7 +80,7 @@ def test_symmetric_goal_loss_ignores_the_half_turn(batch):
 def test_normalised_encoder_is_translation_equivariant_in_its_goal(batch):
     """With `normalise` the features see the cloud about its centroid: shifting the cloud changes only the
     appended centroid, and an actor whose goal-head weights on it are zero shifts its goal with the cloud."""
-    encoder = dataclasses_replace(pointnet2.PRESETS["cpu"], normalise=True)
+    encoder = dataclasses.replace(pointnet2.PRESETS["cpu"], normalise=True)
     actor = Actor(encoder)
     xyz, valid, remaining = batch["points"][:4], batch["valid"][:4], batch["remaining"][:4]
     params = actor.init(jax.random.PRNGKey(0), xyz, valid, remaining)
@@ -100,12 +99,6 @@ def test_normalised_encoder_is_translation_equivariant_in_its_goal(batch):
     b, _, _ = plain.apply(p2, xyz + shift, valid, remaining)
     assert float(jnp.max(jnp.abs(a - b))) > 1e-4
     assert xyz.shape[1] == NUM_POINTS
-
-
-def dataclasses_replace(config, **changes):
-    import dataclasses
-
-    return dataclasses.replace(config, **changes)
 
 
 def test_update_with_augmentation_and_normalise_is_finite_and_uses_the_key(batch):
