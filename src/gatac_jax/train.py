@@ -105,7 +105,8 @@ def parse_args(argv: list[str]) -> tuple[argparse.Namespace, TrainConfig]:
         config = with_preset(
             args.preset, algo=args.algo, q=args.q, alpha=args.alpha, lam=args.lam, seed=args.seed,
             aux_weight=args.aux_weight, normalise=args.normalise, augment=args.augment,
-            aux_symmetric=args.aux_symmetric, goal_conditioned=args.goal_conditioned, encoder_lr=args.encoder_lr, head_lr=args.head_lr,
+            aux_symmetric=args.aux_symmetric, goal_conditioned=args.goal_conditioned,
+            encoder_lr=args.encoder_lr, head_lr=args.head_lr,
             num_envs=args.num_envs, updates=args.updates, batch_size=args.batch_size,
             updates_per_episode=args.updates_per_episode, replay_capacity=args.replay_capacity,
             store_groups=args.store_groups, expert_ratio=args.expert_ratio,
