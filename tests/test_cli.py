@@ -40,6 +40,7 @@ def _gate_main(argv):
     (train.main, ["--dagger-prob", "1.5"], "dagger-prob"),
     (train.main, ["--expert-ratio", "-0.1"], "expert-ratio"),
     (train.main, ["--replan-candidates", "-1"], "replan-candidates"),
+    (train.main, ["--expert-follow-margin", "-0.1"], "expert-follow-margin"),
     (evaluate.main, ["--checkpoint", "x", "--episodes", "0"], "--episodes"),
     (evaluate.main, [], "--checkpoint"),
     (_gate_main, ["--episodes", "0"], "--episodes"),

@@ -78,6 +78,10 @@ def parse_args(argv: list[str]) -> tuple[argparse.Namespace, TrainConfig]:
                    help="label the learner's steps toward the grasp the expert would choose at the visited state, "
                         "among this many nearest (GA-DDPG's DAgger replans); 0: toward the episode's first choice "
                         f"(default {d.replan_candidates})")
+    p.add_argument("--expert-follow-margin", type=float,
+                   help="the expert's grasp of a training episode: among grasps this close (m of hand-point "
+                        "distance) to the nearest, the one nearest the actor's predicted goal; 0: the nearest "
+                        f"(default {d.expert_follow_margin})")
     p.add_argument("--objects", default=d.objects, help="train (procedural shapes; default), ycb, or a mesh "
                                                         "file / folder (needs --scale)")
     p.add_argument("--scale", type=float, default=None, help="mesh units -> metres, for mesh paths")
@@ -112,6 +116,7 @@ def parse_args(argv: list[str]) -> tuple[argparse.Namespace, TrainConfig]:
             store_groups=args.store_groups, expert_ratio=args.expert_ratio,
             dagger_steps=tuple(args.dagger_steps) if args.dagger_steps else None, dagger_prob=args.dagger_prob,
             label_expert_init=args.label_expert_init, replan_candidates=args.replan_candidates,
+            expert_follow_margin=args.expert_follow_margin,
             objects=args.objects, scale=args.scale, object_count=args.object_count,
             eval_objects=args.eval_objects, camera=args.camera, horizon=args.horizon, eval_every=args.eval_every,
             trigger_z=tuple(args.trigger_z) if args.trigger_z else None,

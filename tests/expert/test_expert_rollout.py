@@ -155,3 +155,71 @@ def test_replanned_dagger_labels_follow_the_visited_state(setup):
     assert moved[mask].any()
     assert hand_distance(goal_replanned[mask]).mean() < hand_distance(goal_fixed[mask]).mean()
     assert np.isfinite(np.asarray(replanned["expert_action"])[mask]).all()
+
+
+def test_a_preferred_goal_picks_among_the_grasps_within_the_margin_only():
+    from gatac_jax.expert.policy import preferred_grasp
+
+    cost = jnp.array([0.30, 0.31, 0.40, 0.305])
+    valid = jnp.array([True, True, True, False])
+    ones = jnp.ones(4, bool)
+    follow = jnp.array([0.5, 0.1, 0.0, 0.0])  # grasp 2 is the preferred one, but 0.1 m further than the nearest
+    assert int(preferred_grasp(cost, valid, ones, ones)) == 0
+    assert int(preferred_grasp(cost, valid, ones, ones, follow, margin=0.0)) == 0  # margin 0: the preference is off
+    assert int(preferred_grasp(cost, valid, ones, ones, follow, margin=0.02)) == 1  # 2 is too far, 3 is padding
+    assert int(preferred_grasp(cost, valid, ones, ones, follow, margin=0.2)) == 2
+    # The tiers come first: a reachable grasp within the margin beats an unreachable preferred one.
+    reach = jnp.array([True, False, True, True])
+    assert int(preferred_grasp(cost, valid, reach, ones, follow, margin=0.02)) == 0
+
+
+def _goal_of(expert, env, state, grasp_id):
+    rot, pos = expert._world_grasps(state, grasp_id)
+    hand_pos, hand_rot = control.hand_pose(state.data, env.index)
+    return Expert.goal(hand_pos, hand_rot, pos, rot)
+
+
+def test_the_expert_follows_a_preferred_goal_and_training_episodes_pass_the_learners(setup):
+    """With a follow margin, handing the expert one of its grasps (as a hand-frame goal) as the preferred goal
+    makes the choice that grasp, or one as near to it, whenever that grasp is in the best tier within the margin;
+    a margin of ~0 keeps the plain choice. `training_episodes` with `predict_goal` stores goals toward the grasp
+    so chosen (not toward the plain choice, which differs in some env)."""
+    env, expert, _, _ = setup
+    states = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(11), BATCH), jnp.zeros(BATCH, jnp.int32))
+    follower = Expert(env, expert.grasp_poses, expert.grasp_valid, ExpertConfig(reach_steps=8, follow_margin=1.0))
+    tiny = Expert(env, expert.grasp_poses, expert.grasp_valid, ExpertConfig(reach_steps=8, follow_margin=1e-7))
+    n_grasps = expert.grasp_poses.shape[1]
+
+    @jax.jit
+    def choices(states, grasp_id):
+        goals = jax.vmap(lambda s: _goal_of(expert, env, s, grasp_id))(states)
+        return (jax.vmap(expert.choose)(states), follower.ensure_grasps(states, jnp.full(BATCH, -1), goals),
+                tiny.ensure_grasps(states, jnp.full(BATCH, -1), goals), goals)
+
+    def pairwise(state):  # (G, G) hand-point distances between the grasps, in the world frame as `choose` has them
+        rots, poss = expert._world_grasps(state)
+        return jax.vmap(lambda ra, pa: jax.vmap(lambda rb, pb: hand_point_distance(ra, pa, rb, pb))(rots, poss))(
+            rots, poss)
+
+    between = np.asarray(jax.jit(jax.vmap(pairwise))(states))  # (B, G, G)
+    followed = 0
+    for j in range(n_grasps):
+        plain, chosen, kept, _ = (np.asarray(x) for x in choices(states, jnp.int32(j)))
+        np.testing.assert_array_equal(kept, plain)
+        distance = between[:, :, j]  # (B, G): to grasp j
+        envs = np.arange(BATCH)
+        assert np.all(distance[envs, chosen] <= distance[envs, plain] + 1e-6)
+        followed += int((chosen != plain).sum())
+    assert followed > 0
+
+    # The episodes' own resets (training_episodes splits each key in three; the first resets).
+    keys = jax.random.split(jax.random.PRNGKey(12), BATCH)
+    ep_states = jax.vmap(env.reset)(jax.vmap(lambda k: jax.random.split(k, 3)[0])(keys), jnp.zeros(BATCH, jnp.int32))
+    plain, chosen, _, goals = choices(ep_states, jnp.int32(n_grasps - 1))
+    assert (np.asarray(plain) != np.asarray(chosen)).any()
+
+    rows, _, _ = jax.jit(lambda keys: training_episodes(
+        env, follower, lambda obs, key: jnp.zeros((BATCH, 6)), keys, jnp.zeros(BATCH, jnp.int32), jnp.array(True),
+        expert_init_max=0, dagger_steps=(0, 0), dagger_prob=0.0, predict_goal=lambda obs: goals))(keys)
+    expected = np.asarray(jax.vmap(lambda s, g: _goal_of(expert, env, s, g))(ep_states, chosen))
+    np.testing.assert_allclose(np.asarray(rows["goal"][:BATCH]), expected, atol=1e-4)  # time-major: step 0

@@ -6,7 +6,10 @@ Batched and jittable, and usable from any state (so it can label states the lear
    hand-point distance (mean L1 distance of the 6 gripper control points) within the best tier of
    `preferred_grasp`: reachable (IK from the current joints converges for grasp and standoff) and at most 90 deg
    of hand rotation away; else reachable; else any. The choice is kept, in the object frame, for the episode;
-   `replan` chooses again from a visited state (for DAgger labels).
+   `replan` chooses again from a visited state (for DAgger labels). With `follow_margin` > 0 and a preferred
+   goal (the learner's own prediction), the choice is instead the grasp nearest that goal among those of the best
+   tier within `follow_margin` of the nearest: from 20-50 cm away many grasps are nearly as near as the nearest,
+   and a choice among them that the cloud cannot show is a target the learner can only average.
 2. **Reach**: toward the standoff pose 8 cm behind the grasp along its approach axis, paced to arrive at step
    `reach_steps`, along a straight line in joint space to an IK solution of the standoff (so the joints stay
    within their limits); where IK finds none, along an arc around the object (direction slerped about the
@@ -44,6 +47,10 @@ class ExpertConfig:
     line_tolerance: float = 0.02  # m off the approach axis that still counts as lined up
     angle_tolerance: float = 0.25  # rad (the approach keeps correcting the rest)
     grasp_tolerance: float = 0.004  # m short of the grasp that counts as arrived
+    # m of hand-point distance: > 0 lets a preferred goal (`choose`) pick among the grasps this close to the nearest
+    # of the best tier. At the resets of the training shapes a grasp more than 5 cm (hand-point distance) from the
+    # nearest lies within 1 cm of its distance in 28 % of the episodes, within 2 cm in 46 % (docs/results.md).
+    follow_margin: float = 0.0
 
 
 def pose_matrix(rot: jax.Array, pos: jax.Array) -> jax.Array:
@@ -57,11 +64,20 @@ def hand_point_distance(rot_a, pos_a, rot_b, pos_b) -> jax.Array:
     return jnp.mean(jnp.sum(jnp.abs(pa - pb), axis=-1))
 
 
-def preferred_grasp(cost: jax.Array, valid: jax.Array, reachable: jax.Array, small_turn: jax.Array) -> jax.Array:
+def preferred_grasp(cost: jax.Array, valid: jax.Array, reachable: jax.Array, small_turn: jax.Array,
+                    follow: jax.Array | None = None, margin: float = 0.0) -> jax.Array:
     """Index of the grasp to choose among G: the lowest `cost` (G,) within the best tier. Tiers: valid, reachable
-    and within the rotation limit (`small_turn`); else valid and reachable; else valid; padding never."""
+    and within the rotation limit (`small_turn`); else valid and reachable; else valid; padding never.
+
+    With `follow` (G,) (each grasp's distance to a preferred goal) and `margin` > 0: the lowest `follow` among the
+    grasps of that tier whose cost is within `margin` of the tier's lowest."""
     tier = jnp.where(reachable, jnp.where(small_turn, 0.0, 1.0), 2.0) + 4.0 * ~valid
-    return jnp.argmin(cost + 1e3 * tier).astype(jnp.int32)  # 1e3 m: far above any hand-point distance
+    ranked = cost + 1e3 * tier  # 1e3 m: far above any hand-point distance
+    best = jnp.argmin(ranked).astype(jnp.int32)
+    if follow is None or margin <= 0.0:
+        return best
+    near_enough = ranked <= ranked[best] + margin  # the same tier, since margin << 1e3
+    return jnp.argmin(jnp.where(near_enough, follow, jnp.inf)).astype(jnp.int32)
 
 
 def _slerp_direction(u: jax.Array, v: jax.Array, t: jax.Array) -> jax.Array:
@@ -117,12 +133,13 @@ class Expert:
             local = local[grasp_id]
         return obj_rot @ local[..., :3, :3], obj_pos + local[..., :3, 3] @ obj_rot.T
 
-    def choose(self, state, candidates: int | None = None) -> jax.Array:
+    def choose(self, state, candidates: int | None = None, preferred_goal: jax.Array | None = None) -> jax.Array:
         """Index of the grasp to pursue from `state` (see the module docstring).
 
         `candidates`: check reachability (2 IK solves each) for only that many grasps, the nearest valid ones by
         hand-point distance, and choose among them; for choosing again at every step (`replan`), where all G
-        would cost 2 G solves per env and step."""
+        would cost 2 G solves per env and step. `preferred_goal` (7,) [qw, qx, qy, qz, tx, ty, tz] in the hand
+        frame (the learner's prediction): with `config.follow_margin` > 0, the choice among the near-nearest."""
         cfg, env = self.config, self.env
         rots, poss = self._world_grasps(state)
         hand_pos, hand_rot = control.hand_pose(state.data, env.index)
@@ -144,7 +161,12 @@ class Expert:
 
         standoff = poss - cfg.standoff * rots[:, :, 2]
         reach = jax.vmap(reachable)(rots, poss) & jax.vmap(reachable)(rots, standoff)
-        best = preferred_grasp(cost, valid, reach, turn <= cfg.max_rotation)
+        follow = None
+        if preferred_goal is not None and cfg.follow_margin > 0.0:
+            pref_rot = hand_rot @ geometry.quat_wxyz_to_matrix(preferred_goal[:4] / jnp.linalg.norm(preferred_goal[:4]))
+            pref_pos = hand_pos + hand_rot @ preferred_goal[4:]
+            follow = jax.vmap(lambda r, p: hand_point_distance(pref_rot, pref_pos, r, p))(rots, poss)
+        best = preferred_grasp(cost, valid, reach, turn <= cfg.max_rotation, follow, cfg.follow_margin)
         return best if order is None else order[best].astype(jnp.int32)
 
     def replan(self, states, candidates: int = 8) -> jax.Array:
@@ -155,14 +177,20 @@ class Expert:
         return jax.vmap(lambda s: self.choose(s, candidates))(states)
 
     # ----------------------------------------------------------------- action
-    def ensure_grasps(self, states, grasp_ids: jax.Array) -> jax.Array:
-        """Batch-level: chooses a grasp for the envs whose `grasp_ids` (B,) are < 0, keeps the others.
+    def ensure_grasps(self, states, grasp_ids: jax.Array, preferred_goals: jax.Array | None = None) -> jax.Array:
+        """Batch-level: chooses a grasp for the envs whose `grasp_ids` (B,) are < 0, keeps the others;
+        `preferred_goals` (B, 7) are passed on to `choose`.
 
         The choice (2 G inverse-kinematics solves per env) runs under a batch-level `lax.cond`, so steps where no
         env starts an episode do not pay for it (inside `vmap` it would run every step)."""
         need = grasp_ids < 0
-        return jax.lax.cond(jnp.any(need), lambda: jnp.where(need, jax.vmap(self.choose)(states), grasp_ids),
-                            lambda: grasp_ids)
+
+        def chosen():
+            if preferred_goals is None:
+                return jax.vmap(self.choose)(states)
+            return jax.vmap(lambda s, g: self.choose(s, preferred_goal=g))(states, preferred_goals)
+
+        return jax.lax.cond(jnp.any(need), lambda: jnp.where(need, chosen(), grasp_ids), lambda: grasp_ids)
 
     def act(self, state, grasp_id: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
         """One expert step from `state` toward grasp `grasp_id` (>= 0, from `choose` / `ensure_grasps`).

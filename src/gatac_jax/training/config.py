@@ -47,7 +47,8 @@ RESUMABLE_CHANGES = ("updates", "eval_every", "eval_episodes", "checkpoint_every
 
 # Fields added after checkpoints were first written, with the value those older runs used.
 FIELDS_ADDED_LATER: dict[str, Any] = {"trigger_z": [0.06, 0.11], "normalise": False, "augment": "none",
-                                       "aux_symmetric": False, "goal_conditioned": False}
+                                       "aux_symmetric": False, "goal_conditioned": False,
+                                       "expert_follow_margin": 0.0}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -98,6 +99,10 @@ class TrainConfig:
     # state, among this many nearest candidates (`Expert.replan`), as GA-DDPG's DAgger replans with OMG (whose
     # goal-set projection chooses the goal again); 0 labels them toward the grasp chosen at the episode's start.
     replan_candidates: int = 0
+    # > 0: the expert's grasp of each training episode is, among the grasps of its best tier within this
+    # hand-point distance (m) of the nearest, the one nearest the actor's predicted goal at the reset
+    # (`ExpertConfig.follow_margin`); 0: the nearest (GA-DDPG's choice is OMG's, from the start configuration).
+    expert_follow_margin: float = 0.0
     explore_noise: float = 0.1  # ddpg: Gaussian std as a fraction of each action limit ...
     explore_noise_clip: float = 0.25  # ... clipped at this fraction
     horizon: int = 30
@@ -132,6 +137,8 @@ class TrainConfig:
              "expert-ratio and dagger-prob must be in [0, 1]")
         need(self.expert_init_max >= 0, "expert-init-max must be >= 0")
         need(self.replan_candidates >= 0, f"replan-candidates must be >= 0, got {self.replan_candidates}")
+        need(self.expert_follow_margin >= 0,
+             f"expert-follow-margin must be >= 0, got {self.expert_follow_margin}")
         need(len(self.dagger_steps) == 2 and 0 <= self.dagger_steps[0] <= self.dagger_steps[1],
              f"dagger-steps must be START STOP with 0 <= START <= STOP, got {self.dagger_steps}")
         need(len(self.trigger_z) == 2 and 0.0 <= self.trigger_z[0] < self.trigger_z[1],

@@ -10,6 +10,11 @@ Training episodes follow GA-DDPG's schedule (`ga_ddpg.md` §4.3); per iteration 
   > 0 the labels (and goals) of the learner's steps come from a grasp chosen again at the visited state
   (`Expert.replan`), as GA-DDPG's DAgger replans with OMG; otherwise from the episode's grasp.
 
+With `predict_goal` (the learner's goal head) and an expert whose `follow_margin` > 0, the grasp of every episode,
+expert or policy, is chosen at the reset among the near-nearest as the one nearest the learner's predicted goal
+(`Expert.choose`), so that the expert's labels pick the mode the learner already leans to instead of an
+unobservable near-tie.
+
 Every row stores the expert's action for its state and the goal (the expert's grasp in the hand frame), as in
 GA-DDPG. The reward is sparse: 1 on an episode's last policy step if the lift succeeded, which is also the terminal
 step (a fall ends the episode with 0).
@@ -28,6 +33,8 @@ from gatac_jax.expert.rollout import DartConfig, dart_action
 
 # (obs dict with points (B, N, 3), valid (B, N), remaining_steps (B,); key) -> actions (B, 6) in env units.
 ActFn = Callable[[dict[str, jax.Array], jax.Array], jax.Array]
+# obs dict as above -> the learner's predicted goals (B, 7) [qw, qx, qy, qz, tx, ty, tz] in the hand frame.
+GoalFn = Callable[[dict[str, jax.Array]], jax.Array]
 
 GA_DDPG_DART = DartConfig(enabled=True)
 
@@ -46,7 +53,8 @@ def _last_policy_step(policy_step: jax.Array) -> jax.Array:
 def training_episodes(env: GraspEnv, expert: Expert, act: ActFn, keys: jax.Array, object_ids: jax.Array,
                       expert_iteration: jax.Array, *, expert_init_max: int, dagger_steps: tuple[int, int],
                       dagger_prob: float, label_expert_init: bool = False, replan_candidates: int = 0,
-                      dart: DartConfig = GA_DDPG_DART) -> tuple[dict, jax.Array, dict]:
+                      dart: DartConfig = GA_DDPG_DART, predict_goal: GoalFn | None = None
+                      ) -> tuple[dict, jax.Array, dict]:
     """One episode in each of B envs. keys (B, 2), object_ids (B,), expert_iteration () bool (traced).
 
     Returns (rows, row_mask, stats): rows maps every `replay.transition_spec` field to (T * B, ...) arrays
@@ -58,7 +66,8 @@ def training_episodes(env: GraspEnv, expert: Expert, act: ActFn, keys: jax.Array
     batch = keys.shape[0]
     split = jax.vmap(lambda k: jax.random.split(k, 3))(keys)  # (B, 3, 2): reset, expert-init length, steps
     state = jax.vmap(env.reset)(split[:, 0], object_ids)
-    grasp_ids = expert.ensure_grasps(state, jnp.full((batch,), -1, jnp.int32))
+    preferred = predict_goal(state.obs) if predict_goal is not None and expert.config.follow_margin > 0 else None
+    grasp_ids = expert.ensure_grasps(state, jnp.full((batch,), -1, jnp.int32), preferred)
     init_steps = jax.vmap(lambda k: jax.random.randint(k, (), 0, expert_init_max + 1))(split[:, 1])
     init_steps = jnp.where(expert_iteration, cfg.steps_per_episode, init_steps)
     # The first `horizon` keys of the full-length split: the draws of every step stay those of a whole-episode scan.

@@ -20,7 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from gatac_jax.env.grasp import GraspEnv
-from gatac_jax.expert.policy import Expert
+from gatac_jax.expert.policy import Expert, ExpertConfig
 from gatac_jax.learn import agent, losses, replay
 from gatac_jax.learn.losses import Hyper
 from gatac_jax.learn.networks import ACTION_SCALE
@@ -122,7 +122,8 @@ class Trainer:
         self.config = config
         self.agent_config = config.agent_config()
         self.env = GraspEnv(library.objects, config.env_config())
-        self.expert = Expert(self.env, library.grasp_poses, library.grasp_valid)
+        self.expert = Expert(self.env, library.grasp_poses, library.grasp_valid,
+                             ExpertConfig(follow_margin=config.expert_follow_margin))
         self.evaluator = PolicyEvaluator(config, library.objects if eval_objects is None else eval_objects)
         self.iteration = jax.jit(self._iteration, donate_argnums=0)
 
@@ -137,11 +138,16 @@ class Trainer:
         expert_iteration = warmup | (jax.random.uniform(k_kind) < cfg.expert_ratio)
         object_ids = jax.random.randint(k_objects, (cfg.num_envs,), 0, self.env.num_objects)
         act = make_act(cfg, carry.agent.actor_params, deterministic=False)
+
+        def predict_goal(obs):
+            return self.agent_config.actor.apply(carry.agent.actor_params, obs["points"], obs["valid"],
+                                                 obs["remaining_steps"])[2]
+
         rows, mask, stats = episodes.training_episodes(
             self.env, self.expert, act, jax.random.split(k_episodes, cfg.num_envs), object_ids, expert_iteration,
             expert_init_max=0 if cfg.algo == "bc" else cfg.expert_init_max, dagger_steps=cfg.dagger_steps,
             dagger_prob=cfg.dagger_prob, label_expert_init=cfg.label_expert_init,
-            replan_candidates=cfg.replan_candidates)
+            replan_candidates=cfg.replan_candidates, predict_goal=predict_goal)
         if cfg.algo == "bc":  # GA-DDPG's BC keeps only successful expert episodes
             mask = mask & (~expert_iteration | rows["success"])
         # A row with a non-finite number would turn every parameter into NaN at its first update; the env already
