@@ -18,6 +18,10 @@ and reports the BC point-matching loss (m, mean L1 over the 6 control points, as
             point-cloud trigger deciding when to close, as for the real policy.
   goal_error  the actor's goal-head error per episode step on the YCB proxies (held out from training): along
             the expert's episodes against its goal, and along the policy's against the nearest grasp of the set.
+  choice    how ambiguous the expert's grasp choice is at the resets of the run's training objects (128 resets,
+            all grasps): how often the choice is the nearest grasp by hand-point distance (else an IK or rotation
+            tier overruled it), and how much further the nearest clearly different grasp (> 5 cm from the nearest)
+            is: a near-tie the cloud cannot show is a target a regression can only average.
   trainer   the trainer's own update (`agent.update` on half-expert / half-online batches, --algo) from scratch on
             both final buffers, with the run's config, then the same closed-loop success.
 
@@ -28,6 +32,7 @@ Usage (docs/results.md lists what each gave):
   python experiments/bc_diagnostics.py failures RUN
   python experiments/bc_diagnostics.py privileged RUN --updates 4000
   python experiments/bc_diagnostics.py goal_error RUN
+  python experiments/bc_diagnostics.py choice RUN
 """
 
 from __future__ import annotations
@@ -427,6 +432,53 @@ def study_goal_error(args) -> None:
         print(f"goal error by step ({name}; median m, {int(acting[0].sum())} episodes): {' '.join(cells)}")
 
 
+def study_choice(args) -> None:
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from gatac_jax.env.grasp import GraspEnv
+    from gatac_jax.expert.policy import Expert, hand_point_distance
+    from gatac_jax.objects import library
+    from gatac_jax.sim import control
+    from gatac_jax.training import checkpoint
+
+    config, _, _ = checkpoint.load_config(args.run)
+    lib = library.load(config.objects, config.scale, config.object_count)
+    env = GraspEnv(lib.objects, config.env_config())
+    expert = Expert(env, lib.grasp_poses, lib.grasp_valid)
+    half_turn = jnp.diag(jnp.array([-1.0, -1.0, 1.0]))
+    batch = 128
+
+    def one(state, chosen):
+        rots, poss = expert._world_grasps(state)
+        hand_pos, hand_rot = control.hand_pose(state.data, env.index)
+        cost = jax.vmap(lambda r, p: hand_point_distance(hand_rot, hand_pos, r, p))(rots, poss)
+        cost = jnp.where(expert.grasp_valid[state.info["object_id"]], cost, jnp.inf)
+        nearest = jnp.argmin(cost)
+
+        def apart(i, j):  # hand-point distance between grasps i and j, blind to the half turn (the same grip)
+            return jnp.minimum(hand_point_distance(rots[i], poss[i], rots[j], poss[j]),
+                               hand_point_distance(rots[i] @ half_turn, poss[i], rots[j], poss[j]))
+
+        from_nearest = jax.vmap(lambda j: apart(nearest, j))(jnp.arange(cost.shape[0]))
+        other = jnp.min(jnp.where(from_nearest > 0.05, cost, jnp.inf))
+        return apart(chosen, nearest), other - cost[nearest]
+
+    @jax.jit
+    def measure(keys, ids):
+        states = jax.vmap(env.reset)(keys, ids)
+        return jax.vmap(one)(states, jax.vmap(expert.choose)(states))
+
+    ids = jnp.arange(batch, dtype=jnp.int32) % env.num_objects
+    off, gap = (np.asarray(x) for x in measure(jax.random.split(jax.random.PRNGKey(5), batch), ids))
+    print(f"{batch} resets on {config.objects}: the choice is the nearest grasp (or its half turn) in "
+          f"{np.mean(off < 0.01):.0%}; otherwise {np.median(off[off >= 0.01]):.3f} m from it (median)")
+    print(f"a grasp > 5 cm from the nearest is within 1 cm of its hand-point distance in {np.mean(gap < 0.01):.0%}"
+          f", within 2 cm in {np.mean(gap < 0.02):.0%}, within 5 cm in {np.mean(gap < 0.05):.0%} of the resets "
+          f"(gap quartiles {' / '.join(f'{q:.3f}' for q in np.percentile(gap, [25, 50, 75]))} m)")
+
+
 def study_trainer(args) -> None:
     import jax
     import jax.numpy as jnp
@@ -460,7 +512,8 @@ def study_trainer(args) -> None:
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("study", choices=("features", "offline", "trainer", "failures", "privileged", "goal_error"))
+    p.add_argument("study", choices=("features", "offline", "trainer", "failures", "privileged", "goal_error",
+                                     "choice"))
     p.add_argument("run", help="a run folder with a checkpoint (python -m gatac_jax.train --out RUN)")
     p.add_argument("--updates", type=int, default=None, help="updates (features, privileged: 4000 MLP steps; else 3000)")
     p.add_argument("--eval-at", default=None, help="comma-separated update counts to report (default: every 1000)")
@@ -479,7 +532,8 @@ def main() -> None:
                     else set(range(1000, args.updates + 1, 1000)) | {args.updates // CHUNK * CHUNK})
     enable_compilation_cache()
     {"features": study_features, "offline": study_offline, "trainer": study_trainer,
-     "failures": study_failures, "privileged": study_privileged, "goal_error": study_goal_error}[args.study](args)
+     "failures": study_failures, "privileged": study_privileged, "goal_error": study_goal_error,
+     "choice": study_choice}[args.study](args)
 
 
 if __name__ == "__main__":
