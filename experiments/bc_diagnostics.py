@@ -262,7 +262,7 @@ def study_failures(args) -> None:
     import numpy as np
 
     from gatac_jax.env.grasp import POLICY
-    from gatac_jax.expert.policy import hand_point_distance
+    from gatac_jax.expert.policy import hand_point_distances
     from gatac_jax.sim import control
     from gatac_jax.training.trainer import make_act
 
@@ -274,7 +274,7 @@ def study_failures(args) -> None:
         """Hand-point distance (m) from the hand to the nearest valid grasp of the env's object."""
         rots, poss = expert._world_grasps(state)
         hand_pos, hand_rot = control.hand_pose(state.data, env.index)
-        d = jax.vmap(lambda r, p: hand_point_distance(hand_rot, hand_pos, r, p))(rots, poss)
+        d = hand_point_distances(hand_rot, hand_pos, rots, poss)
         return jnp.min(jnp.where(expert.grasp_valid[state.info["object_id"]], d, jnp.inf))
 
     @jax.jit
@@ -438,7 +438,7 @@ def study_choice(args) -> None:
     import numpy as np
 
     from gatac_jax.env.grasp import GraspEnv
-    from gatac_jax.expert.policy import Expert, hand_point_distance
+    from gatac_jax.expert.policy import Expert, hand_point_distance, hand_point_distances
     from gatac_jax.objects import library
     from gatac_jax.sim import control
     from gatac_jax.training import checkpoint
@@ -453,7 +453,7 @@ def study_choice(args) -> None:
     def one(state, chosen):
         rots, poss = expert._world_grasps(state)
         hand_pos, hand_rot = control.hand_pose(state.data, env.index)
-        cost = jax.vmap(lambda r, p: hand_point_distance(hand_rot, hand_pos, r, p))(rots, poss)
+        cost = hand_point_distances(hand_rot, hand_pos, rots, poss)
         cost = jnp.where(expert.grasp_valid[state.info["object_id"]], cost, jnp.inf)
         nearest = jnp.argmin(cost)
 

@@ -64,6 +64,12 @@ def hand_point_distance(rot_a, pos_a, rot_b, pos_b) -> jax.Array:
     return jnp.mean(jnp.sum(jnp.abs(pa - pb), axis=-1))
 
 
+def hand_point_distances(rot: jax.Array, pos: jax.Array, rots: jax.Array, poss: jax.Array) -> jax.Array:
+    """`hand_point_distance` from one hand pose (rot (3, 3), pos (3,)) to each of G poses (rots (G, 3, 3),
+    poss (G, 3)): (G,) m."""
+    return jax.vmap(lambda r, p: hand_point_distance(rot, pos, r, p))(rots, poss)
+
+
 def preferred_grasp(cost: jax.Array, valid: jax.Array, reachable: jax.Array, small_turn: jax.Array,
                     follow: jax.Array | None = None, margin: float = 0.0) -> jax.Array:
     """Index of the grasp to choose among G: the lowest `cost` (G,) within the best tier. Tiers: valid, reachable
@@ -144,7 +150,7 @@ class Expert:
         rots, poss = self._world_grasps(state)
         hand_pos, hand_rot = control.hand_pose(state.data, env.index)
         valid = self.grasp_valid[state.info["object_id"]]
-        cost = jax.vmap(lambda r, p: hand_point_distance(hand_rot, hand_pos, r, p))(rots, poss)
+        cost = hand_point_distances(hand_rot, hand_pos, rots, poss)
         order = None
         if candidates is not None and candidates < cost.shape[0]:
             order = jnp.argsort(cost + 1e3 * ~valid)[:candidates]  # 1e3 m: padding and invalid grasps last
@@ -165,7 +171,7 @@ class Expert:
         if preferred_goal is not None and cfg.follow_margin > 0.0:
             pref_rot = hand_rot @ geometry.quat_wxyz_to_matrix(preferred_goal[:4] / jnp.linalg.norm(preferred_goal[:4]))
             pref_pos = hand_pos + hand_rot @ preferred_goal[4:]
-            follow = jax.vmap(lambda r, p: hand_point_distance(pref_rot, pref_pos, r, p))(rots, poss)
+            follow = hand_point_distances(pref_rot, pref_pos, rots, poss)
         best = preferred_grasp(cost, valid, reach, turn <= cfg.max_rotation, follow, cfg.follow_margin)
         return best if order is None else order[best].astype(jnp.int32)
 
