@@ -9,6 +9,9 @@ and reports the BC point-matching loss (m, mean L1 over the 6 control points, as
             the expert's action the goal explains, and how much simple cloud statistics do.
   offline   the cpu-preset actor trained from scratch on the expert rows alone (BC + weighted goal-aux, the agent's
             optimiser with its rates scaled), then its closed-loop success on the YCB proxies (10 episodes each, deterministic policy).
+            With --teacher-forcing (and --set goal_conditioned=true) the action head reads the row's true goal in
+            training and its own prediction when it acts: the privileged study's goal -> action map, fed the
+            goal head's estimate.
   failures  how the run's deterministic policy fails on the YCB proxies (10 episodes each): how often the trigger
             (not the horizon) closed the hand, at which step, and how far the hand then was from the object's
             nearest grasp (GA-DDPG's hand-point distance, m).
@@ -28,6 +31,7 @@ and reports the BC point-matching loss (m, mean L1 over the 6 control points, as
 Usage (docs/results.md lists what each gave):
   python experiments/bc_diagnostics.py features RUN
   python experiments/bc_diagnostics.py offline RUN --aux-weight 0.1 --lr-scale 3 --updates 6000 --eval-at 1500,3000,6000
+  python experiments/bc_diagnostics.py offline RUN --set goal_conditioned=true --teacher-forcing --aux-weight 0.1 --lr-scale 3
   python experiments/bc_diagnostics.py trainer RUN --algo tac --updates 3000
   python experiments/bc_diagnostics.py failures RUN
   python experiments/bc_diagnostics.py privileged RUN --updates 4000
@@ -192,6 +196,8 @@ def study_offline(args) -> None:
 
     run_config, carry = load_run(args.run)
     config = with_overrides(run_config, args.set)
+    if args.teacher_forcing and not config.goal_conditioned:
+        raise SystemExit("error: --teacher-forcing needs --set goal_conditioned=true")
     rows, n, split = expert_rows(carry)
     if args.own:
         print(f"run's own actor: {closed_loop(run_config, carry.agent.actor_params)}", flush=True)
@@ -202,20 +208,21 @@ def study_offline(args) -> None:
     opt = agent.optimizer(dataclasses.replace(defaults, encoder_lr=defaults.encoder_lr * args.lr_scale,
                                               head_lr=defaults.head_lr * args.lr_scale))
 
-    def loss(params, batch, key=None):
+    def loss(params, batch, key=None, forced=args.teacher_forcing):
         if key is not None:
             batch = augment.augment_batch(batch, key, agent_config.augment)
-        mean, _, goal = actor.apply(params, batch["points"], batch["valid"], batch["remaining"])
+        mean, _, goal = actor.apply(params, batch["points"], batch["valid"], batch["remaining"],
+                                    goal_in=batch["goal"] if forced else None)
         bc = bc_loss(squash(mean), batch)
         aux = losses.goal_loss(goal, batch["goal"], batch["success"], agent_config.loss.aux_symmetric)
-        return bc + args.aux_weight * aux, bc
+        return bc + args.aux_weight * aux, (bc, aux)
 
     @jax.jit
     def chunk(params, state, ema, key):
         def one(carry, k):
             params, state, ema = carry
             idx = jax.random.randint(k, (config.batch_size,), 0, split)
-            (_, bc), grads = jax.value_and_grad(loss, has_aux=True)(params, {f: v[idx] for f, v in rows.items()},
+            (_, (bc, _)), grads = jax.value_and_grad(loss, has_aux=True)(params, {f: v[idx] for f, v in rows.items()},
                                                                     jax.random.fold_in(k, 1))
             updates, state = opt.update(grads, state, params)
             params = optax.apply_updates(params, updates)
@@ -226,10 +233,11 @@ def study_offline(args) -> None:
         return params, state, ema, jnp.mean(bc)
 
     def held_out(params):
+        """Held-out BC (m) with the actor's own goal, as it acts."""
         total = 0.0
         for lo in range(split, n, 512):
             hi = min(lo + 512, n)
-            total += float(loss(params, {f: v[lo:hi] for f, v in rows.items()})[1]) * (hi - lo)
+            total += float(loss(params, {f: v[lo:hi] for f, v in rows.items()}, forced=False)[1][0]) * (hi - lo)
         return total / (n - split)
 
     state, ema, t0 = opt.init(params), params, time.perf_counter()
@@ -522,6 +530,9 @@ def main() -> None:
     p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
                    help="offline: a TrainConfig field for the fresh actor, e.g. normalise=true, augment=mirror")
     p.add_argument("--ema", type=float, default=0.0, help="offline: also evaluate an EMA of the weights (decay)")
+    p.add_argument("--teacher-forcing", action="store_true",
+                   help="offline: the goal-conditioned action head reads the row's true goal in training (needs "
+                        "--set goal_conditioned=true); held-out BC and the closed loop use the predicted goal")
     p.add_argument("--own", action="store_true", help="offline: also evaluate the run's own actor first")
     p.add_argument("--algo", default="tac", choices=("bc", "ddpg", "tac"), help="trainer: the loss")
     args = p.parse_args()

@@ -56,7 +56,9 @@ class Actor(nn.Module):
     `goal_conditioned` (a change beyond GA-DDPG): the mean also reads the goal head's own prediction, through an
     MLP of (rotation matrix, translation / CLOUD_SCALE, remaining steps / TIME_SCALE); the expert's action is
     mostly a function of its goal and the time (docs/results.md). The prediction enters without its gradient, so
-    the goal head is trained by the goal-aux loss alone and keeps its meaning.
+    the goal head is trained by the goal-aux loss alone and keeps its meaning. `goal_in` (B, 7), when given,
+    replaces the prediction as that input (teacher forcing: the BC loss feeds the expert's own goal); without
+    `goal_conditioned` it is ignored.
     """
 
     encoder: PointNetConfig
@@ -64,13 +66,13 @@ class Actor(nn.Module):
     goal_conditioned: bool = False
 
     @nn.compact
-    def __call__(self, xyz, valid, remaining, groups: Groups | None = None):
+    def __call__(self, xyz, valid, remaining, groups: Groups | None = None, goal_in: jax.Array | None = None):
         feat = PointNet2(self.encoder, name="encoder")(xyz, jnp.zeros(xyz.shape[:-1] + (0,)), valid, groups)
         h = _mlp(jnp.concatenate([feat, remaining[:, None]], axis=-1), self.hidden, "trunk")
         goal = goal_output(nn.Dense(GOAL_DIM, kernel_init=_xavier, name="goal")(h), self.encoder, xyz, valid)
         action_in = h
         if self.goal_conditioned:
-            g = jax.lax.stop_gradient(goal)
+            g = jax.lax.stop_gradient(goal if goal_in is None else goal_in)
             rot = quat_wxyz_to_matrix(g[:, :4]).reshape(g.shape[0], 9)
             g_in = jnp.concatenate([rot, g[:, 4:] / CLOUD_SCALE, remaining[:, None] / TIME_SCALE], axis=-1)
             action_in = jnp.concatenate([h, _mlp(g_in, self.hidden, "goal_cond")], axis=-1)
