@@ -49,6 +49,7 @@ def _gate_main(argv):
     (_gate_main, ["--trigger", "--trigger-z", "0.09", "0.06"], "--trigger-z"),
     (train.main, ["--trigger-z", "0.09", "0.06"], "trigger-z"),
     (train.main, ["--augment", "rotate"], "--augment"),
+    (train.main, ["--policy-goals", "hindsight"], "--policy-goals"),
 ])
 def test_entry_points_reject_bad_arguments(main, argv, message, capsys):
     with pytest.raises(SystemExit) as exc:

@@ -23,7 +23,7 @@ from pathlib import Path
 
 from gatac_jax.jax_setup import enable_compilation_cache
 from gatac_jax.learn.augment import MODES as AUGMENT_MODES
-from gatac_jax.training.config import ALGOS, PRESET_DEFAULTS, TrainConfig, with_preset
+from gatac_jax.training.config import ALGOS, POLICY_GOALS, PRESET_DEFAULTS, TrainConfig, with_preset
 
 log = logging.getLogger("gatac_jax.train")
 
@@ -82,6 +82,10 @@ def parse_args(argv: list[str]) -> tuple[argparse.Namespace, TrainConfig]:
                    help="the expert's grasp of a training episode: among grasps this close (m of hand-point "
                         "distance) to the nearest, the one nearest the actor's predicted goal; 0: the nearest "
                         f"(default {d.expert_follow_margin})")
+    p.add_argument("--policy-goals", choices=POLICY_GOALS,
+                   help="goal of the policy iterations' rows: expert (the episode's grasp; goal-aux on successful "
+                        "episodes only, as GA-DDPG) or nearest (the grasp nearest the hand at each state; goal-aux "
+                        f"on every row) (default {d.policy_goals})")
     p.add_argument("--objects", default=d.objects, help="train (procedural shapes; default), ycb, or a mesh "
                                                         "file / folder (needs --scale)")
     p.add_argument("--scale", type=float, default=None, help="mesh units -> metres, for mesh paths")
@@ -116,7 +120,7 @@ def parse_args(argv: list[str]) -> tuple[argparse.Namespace, TrainConfig]:
             store_groups=args.store_groups, expert_ratio=args.expert_ratio,
             dagger_steps=tuple(args.dagger_steps) if args.dagger_steps else None, dagger_prob=args.dagger_prob,
             label_expert_init=args.label_expert_init, replan_candidates=args.replan_candidates,
-            expert_follow_margin=args.expert_follow_margin,
+            expert_follow_margin=args.expert_follow_margin, policy_goals=args.policy_goals,
             objects=args.objects, scale=args.scale, object_count=args.object_count,
             eval_objects=args.eval_objects, camera=args.camera, horizon=args.horizon, eval_every=args.eval_every,
             trigger_z=tuple(args.trigger_z) if args.trigger_z else None,

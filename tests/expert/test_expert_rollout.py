@@ -1,6 +1,8 @@
 """The expert inside the compiled batched env: limits, goals, DART flags, DAgger labels (also replanned from the
 visited state), and a box lifted."""
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -13,6 +15,7 @@ from gatac_jax.expert.policy import Expert, ExpertConfig, hand_point_distance
 from gatac_jax.expert.rollout import DartConfig, expert_episodes
 from gatac_jax.learn.losses import CONTROL_POINTS_ROTZ, goal_control_points
 from gatac_jax.sim import control, objects
+from gatac_jax.sim.geometry import quat_wxyz_to_matrix
 from gatac_jax.training.episodes import training_episodes
 from gatac_jax.sim.camera import CameraConfig
 
@@ -124,32 +127,39 @@ def test_a_choice_among_the_nearest_candidates_is_one_of_them_and_agrees_with_th
             assert int(near[b]) == int(full[b])
 
 
+DRIFT = jnp.array([0.0, 0.03, 0.0, 0.0, 0.0, 0.3])  # a learner that slides and turns the hand away
+DRIFT_KEYS = jax.random.split(jax.random.PRNGKey(5), BATCH)
+
+
+@functools.cache
+def drift_episodes(env, expert, candidates: int, nearest: bool):
+    """Compiled `training_episodes` (keys, expert_iteration) of the drifting learner, every learner step
+    labelled; one compile per option set, shared by the tests."""
+    return jax.jit(lambda keys, expert_iteration: training_episodes(
+        env, expert, lambda obs, key: jnp.broadcast_to(DRIFT, (BATCH, 6)), keys, jnp.zeros(BATCH, jnp.int32),
+        expert_iteration, expert_init_max=0, dagger_steps=(0, CONFIG.horizon), dagger_prob=1.0,
+        replan_candidates=candidates, nearest_policy_goals=nearest))
+
+
+def hand_distance(goal):
+    """GA-DDPG's hand-point distance (m) between the hand (the identity in its own frame) and goals (..., 7)."""
+    return np.asarray(jnp.mean(jnp.sum(jnp.abs(goal_control_points(jnp.asarray(goal)) - CONTROL_POINTS_ROTZ),
+                                       axis=-1), axis=-1))
+
+
 def test_replanned_dagger_labels_follow_the_visited_state(setup):
     """A learner that slides and turns the hand away from the first choice: with `replan_candidates` the labels
     (and goals) of its steps are toward the grasp chosen again at each visited state, which is nearer to the hand
     than the episode's first choice; at the first step, from the same state, both agree. The executed actions
     do not depend on the labels, so the two runs visit the same states."""
     env, expert, _, _ = setup
-    drift = jnp.array([0.0, 0.03, 0.0, 0.0, 0.0, 0.3])
-    keys = jax.random.split(jax.random.PRNGKey(5), BATCH)
-
-    def run(candidates):
-        fn = jax.jit(lambda keys: training_episodes(
-            env, expert, lambda obs, key: jnp.broadcast_to(drift, (BATCH, 6)), keys, jnp.zeros(BATCH, jnp.int32),
-            jnp.array(False), expert_init_max=0, dagger_steps=(0, CONFIG.horizon), dagger_prob=1.0,
-            replan_candidates=candidates))
-        return fn(keys)
-
-    (fixed, mask, _), (replanned, _, _) = run(0), run(8)
+    fixed, mask, _ = drift_episodes(env, expert, 0, False)(DRIFT_KEYS, jnp.array(False))
+    replanned, _, _ = drift_episodes(env, expert, 8, False)(DRIFT_KEYS, jnp.array(False))
     np.testing.assert_array_equal(np.asarray(fixed["points"]), np.asarray(replanned["points"]))
     mask = np.asarray(mask)
     assert np.asarray(fixed["expert"])[mask].all()  # every learner step is labelled (window 0..horizon, p = 1)
     goal_fixed, goal_replanned = np.asarray(fixed["goal"]), np.asarray(replanned["goal"])
     np.testing.assert_allclose(goal_replanned[:BATCH], goal_fixed[:BATCH], atol=1e-5)  # step 0: same state
-
-    def hand_distance(goal):  # GA-DDPG's hand-point distance between the hand (identity) and the goal pose
-        return np.asarray(jnp.mean(jnp.sum(jnp.abs(goal_control_points(jnp.asarray(goal)) - CONTROL_POINTS_ROTZ),
-                                           axis=-1), axis=-1))
 
     moved = np.abs(goal_replanned - goal_fixed).max(axis=1) > 1e-3
     assert moved[mask].any()
@@ -223,3 +233,45 @@ def test_the_expert_follows_a_preferred_goal_and_training_episodes_pass_the_lear
         expert_init_max=0, dagger_steps=(0, 0), dagger_prob=0.0, predict_goal=lambda obs: goals))(keys)
     expected = np.asarray(jax.vmap(lambda s, g: _goal_of(expert, env, s, g))(ep_states, chosen))
     np.testing.assert_allclose(np.asarray(rows["goal"][:BATCH]), expected, atol=1e-4)  # time-major: step 0
+
+
+def test_nearest_policy_goals_are_the_visited_states_nearest_grasps(setup):
+    """`Expert.nearest_goal` is the goal of the grasp nearest the hand by the expert's own hand-point distance.
+    With `nearest_policy_goals`, the rows of a policy iteration store it at their state (the reset's at step 0),
+    so as the learner drifts away they leave the episode's grasp; labels, executed actions and expert
+    iterations are untouched."""
+    env, expert, _, _ = setup
+
+    def by_hand(state):
+        rots, poss = expert._world_grasps(state)
+        hand_pos, hand_rot = control.hand_pose(state.data, env.index)
+        j = jnp.argmin(jax.vmap(lambda r, p: hand_point_distance(hand_rot, hand_pos, r, p))(rots, poss))
+        return Expert.goal(hand_pos, hand_rot, poss[j], rots[j])
+
+    # The episodes' own resets (training_episodes splits each key in three; the first resets).
+    states = jax.vmap(env.reset)(jax.vmap(lambda k: jax.random.split(k, 3)[0])(DRIFT_KEYS),
+                                 jnp.zeros(BATCH, jnp.int32))
+    def assert_same_grasp(a, b):
+        """Goals (B, 7) of the same grasp, or of its half-turned twin: from afar the two are an exact tie, which
+        rounding in different compiled programs may break either way."""
+        ra, rb = (np.asarray(quat_wxyz_to_matrix(jnp.asarray(g)[:, :4])) for g in (a, b))
+        twin = rb * np.array([-1.0, -1.0, 1.0])  # R @ Rz(pi): the x and y columns flip
+        same = np.minimum(np.abs(ra - rb).max(axis=(1, 2)), np.abs(ra - twin).max(axis=(1, 2)))
+        assert same.max() < 1e-4, same
+        np.testing.assert_allclose(np.asarray(a)[:, 4:], np.asarray(b)[:, 4:], atol=1e-5)
+
+    got, want = jax.jit(lambda s: (jax.vmap(expert.nearest_goal)(s), jax.vmap(by_hand)(s)))(states)
+    assert_same_grasp(got, want)
+
+    fixed, mask, _ = drift_episodes(env, expert, 0, False)(DRIFT_KEYS, jnp.array(False))
+    nearest, _, _ = drift_episodes(env, expert, 0, True)(DRIFT_KEYS, jnp.array(False))
+    mask = np.asarray(mask)
+    np.testing.assert_array_equal(np.asarray(nearest["points"]), np.asarray(fixed["points"]))
+    np.testing.assert_array_equal(np.asarray(nearest["expert_action"]), np.asarray(fixed["expert_action"]))
+    assert_same_grasp(nearest["goal"][:BATCH], got)  # step 0
+    differs = np.abs(np.asarray(nearest["goal"]) - np.asarray(fixed["goal"])).max(axis=1) > 1e-3
+    assert differs[mask].mean() > 0.2, differs[mask].mean()
+
+    expert_rows, _, _ = drift_episodes(env, expert, 0, False)(DRIFT_KEYS, jnp.array(True))
+    expert_nearest, _, _ = drift_episodes(env, expert, 0, True)(DRIFT_KEYS, jnp.array(True))
+    np.testing.assert_array_equal(np.asarray(expert_nearest["goal"]), np.asarray(expert_rows["goal"]))

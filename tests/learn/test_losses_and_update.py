@@ -60,6 +60,24 @@ def test_aux_weight_scales_only_the_goal_terms(batch, algo):
     np.testing.assert_allclose(c1, c0 + 0.25 * cm1["critic_aux"], rtol=1e-5)
 
 
+def test_aux_on_policy_rows_adds_the_failed_policy_rows_to_the_goal_mask(batch):
+    """GA-DDPG's goal-aux mask is the successful episodes; `aux_on_policy_rows` adds every policy-iteration row,
+    and no failed expert-iteration row. The actor's aux loss is the goal loss over that mask."""
+    success, expert_episode = np.asarray(batch["success"]), np.asarray(batch["expert_episode"])
+    assert (~success & ~expert_episode).any() and (~success & expert_episode).any()  # both kinds of failed row
+    np.testing.assert_array_equal(losses.goal_mask(batch, LossConfig()), success)
+    np.testing.assert_array_equal(losses.goal_mask(batch, LossConfig(aux_on_policy_rows=True)),
+                                  success | ~expert_episode)
+
+    config = agent.AgentConfig(preset="cpu", loss=LossConfig(algo="bc", aux_on_policy_rows=True))
+    state = agent.init(jax.random.PRNGKey(0), config, NUM_POINTS)
+    _, metrics = losses.actor_loss(state.actor_params, state.critic_params, batch, jax.random.PRNGKey(2), HYPER,
+                                   jnp.float32(1.0), config.loss, config.actor.apply, config.critic.apply)
+    goal_pred = config.actor.apply(state.actor_params, batch["points"], batch["valid"], batch["remaining"])[2]
+    expected = losses.goal_loss(goal_pred, batch["goal"], jnp.asarray(success | ~expert_episode), False)
+    np.testing.assert_allclose(metrics["actor_aux"], expected, rtol=1e-5)
+
+
 @pytest.fixture(scope="module")
 def compiled():
     """Jitted updates for each algorithm on the cpu preset (compiled once per module)."""

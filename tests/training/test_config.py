@@ -71,3 +71,13 @@ def test_learner_options_reach_the_agent_and_older_checkpoints_load_without_them
         False, "none", False, False)
     with pytest.raises(ValueError, match="augment"):
         with_preset("cpu", augment="rotate")
+
+
+def test_nearest_policy_goals_switch_the_goal_mask_and_older_checkpoints_keep_the_experts():
+    assert not with_preset("cpu").agent_config().loss.aux_on_policy_rows
+    mine = with_preset("cpu", policy_goals="nearest")
+    assert mine.agent_config().loss.aux_on_policy_rows
+    older = TrainConfig.from_dict({k: v for k, v in mine.to_dict().items() if k != "policy_goals"})
+    assert older.policy_goals == "expert" and not older.agent_config().loss.aux_on_policy_rows
+    with pytest.raises(ValueError, match="policy-goals"):
+        with_preset("cpu", policy_goals="hindsight")

@@ -175,6 +175,18 @@ class Expert:
         best = preferred_grasp(cost, valid, reach, turn <= cfg.max_rotation, follow, cfg.follow_margin)
         return best if order is None else order[best].astype(jnp.int32)
 
+    def nearest_goal(self, state) -> jax.Array:
+        """The valid grasp of the env's object nearest the hand, as a goal in the hand frame (7,) [qw, qx, qy,
+        qz, tx, ty, tz]: a function of the visited state alone (no reachability check, no choice carried from the
+        reset). Nearest by the hand-point distance that `choose` ranks with (L1 over control points in the world
+        frame); GA-DDPG's `_get_nearest_goal_pose` takes the L1 in the hand frame, which can rank near-ties the
+        other way."""
+        rots, poss = self._world_grasps(state)
+        hand_pos, hand_rot = control.hand_pose(state.data, self.env.index)
+        cost = hand_point_distances(hand_rot, hand_pos, rots, poss)
+        best = jnp.argmin(jnp.where(self.grasp_valid[state.info["object_id"]], cost, jnp.inf))
+        return self.goal(hand_pos, hand_rot, poss[best], rots[best])
+
     def replan(self, states, candidates: int = 8) -> jax.Array:
         """Batch-level: the grasp (B,) each env would choose now, among its `candidates` nearest valid grasps.
 

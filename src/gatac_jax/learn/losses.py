@@ -61,6 +61,12 @@ class LossConfig:
     # swapped, which the grasp sets hold both of): the lower of the two point-matching distances. A change beyond
     # GA-DDPG, whose regression averages the two when the expert's choice between them is not visible.
     aux_symmetric: bool = False
+    # Goal-aux losses on every row of a policy iteration too, not only on the steps of successful episodes
+    # (GA-DDPG's mask). For rows whose goal is a target of the visited state itself: the grasp nearest the hand
+    # (`TrainConfig.policy_goals`). A change beyond GA-DDPG: its policy episodes succeed often enough to train
+    # the goal heads on the learner's own states; a learner whose policy episodes succeed 0-16 % of the time
+    # (the cpu default's) gets few such rows.
+    aux_on_policy_rows: bool = False
 
     def __post_init__(self):
         if self.algo not in ("bc", "ddpg", "tac"):
@@ -106,6 +112,13 @@ def goal_loss(goal_pred: jax.Array, goal: jax.Array, mask: jax.Array, symmetric:
     return masked_mean(per_row, mask)
 
 
+def goal_mask(batch: dict[str, jax.Array], config: LossConfig) -> jax.Array:
+    """(B,) bool: the rows the goal-aux losses train on (see `LossConfig.aux_on_policy_rows`)."""
+    if config.aux_on_policy_rows:
+        return batch["success"] | ~batch["expert_episode"]
+    return batch["success"]
+
+
 def _obs(batch, prefix=""):
     return batch[prefix + "points"], batch[prefix + "valid"], batch[prefix + "remaining"]
 
@@ -134,7 +147,7 @@ def critic_loss(critic_params, critic_target, actor_params, actor_target, batch,
     """Returns (loss, metrics). Gradients flow into `critic_params` only."""
     groups, next_groups = _groups(batch), _groups(batch, "next_")
     q1, q2, goal_pred = critic_apply(critic_params, *_obs(batch), batch["action"], groups=groups)
-    aux = goal_loss(goal_pred, batch["goal"], batch["success"], config.aux_symmetric)
+    aux = goal_loss(goal_pred, batch["goal"], goal_mask(batch, config), config.aux_symmetric)
     metrics = {"critic_aux": aux, "q1": jnp.mean(q1)}
     aux = config.aux_weight * aux
     if config.algo == "bc":
@@ -173,7 +186,7 @@ def actor_loss(actor_params, critic_params, batch, key, hyper: Hyper, apply_rl: 
     mean, log_std, goal_pred = out
     bc = point_matching(action_control_points(squash(mean)), action_control_points(batch["expert_action"]),
                         batch["expert"])
-    aux = goal_loss(goal_pred, batch["goal"], batch["success"], config.aux_symmetric)
+    aux = goal_loss(goal_pred, batch["goal"], goal_mask(batch, config), config.aux_symmetric)
     metrics = {"bc": bc, "actor_aux": aux, "log_std": jnp.mean(log_std)}
     aux = config.aux_weight * aux
     if config.algo == "bc":

@@ -19,6 +19,7 @@ from gatac_jax.learn.pointnet2 import PRESETS
 from gatac_jax.sim.camera import parse_camera
 
 ALGOS = ("bc", "ddpg", "tac")
+POLICY_GOALS = ("expert", "nearest")  # TrainConfig.policy_goals
 
 # Per-preset defaults: what differs between a 2-core CPU run and the paper's scale.
 PRESET_DEFAULTS: dict[str, dict[str, Any]] = {
@@ -48,7 +49,7 @@ RESUMABLE_CHANGES = ("updates", "eval_every", "eval_episodes", "checkpoint_every
 # Fields added after checkpoints were first written, with the value those older runs used.
 FIELDS_ADDED_LATER: dict[str, Any] = {"trigger_z": [0.06, 0.11], "normalise": False, "augment": "none",
                                        "aux_symmetric": False, "goal_conditioned": False,
-                                       "expert_follow_margin": 0.0}
+                                       "expert_follow_margin": 0.0, "policy_goals": "expert"}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -103,6 +104,12 @@ class TrainConfig:
     # hand-point distance (m) of the nearest, the one nearest the actor's predicted goal at the reset
     # (`ExpertConfig.follow_margin`); 0: the nearest (GA-DDPG's choice is OMG's, from the start configuration).
     expert_follow_margin: float = 0.0
+    # The goal stored with the rows of policy iterations: "expert", the grasp of the DAgger labels (the episode's,
+    # or the replanned one with replan_candidates), on which the goal-aux losses train only if the episode
+    # succeeded (GA-DDPG); "nearest", the grasp nearest the hand at each visited state (GA-DDPG's goal for explore
+    # episodes without DAgger), on which they train on every row (`LossConfig.aux_on_policy_rows`), so the goal
+    # heads also learn the learner's own states.
+    policy_goals: str = "expert"
     explore_noise: float = 0.1  # ddpg: Gaussian std as a fraction of each action limit ...
     explore_noise_clip: float = 0.25  # ... clipped at this fraction
     horizon: int = 30
@@ -143,6 +150,8 @@ class TrainConfig:
              f"dagger-steps must be START STOP with 0 <= START <= STOP, got {self.dagger_steps}")
         need(len(self.trigger_z) == 2 and 0.0 <= self.trigger_z[0] < self.trigger_z[1],
              f"trigger-z must be MIN MAX with 0 <= MIN < MAX, got {self.trigger_z}")
+        need(self.policy_goals in POLICY_GOALS,
+             f"policy-goals must be one of {', '.join(POLICY_GOALS)}; got {self.policy_goals!r}")
         need(self.augment in AUGMENT_MODES, f"augment must be one of {', '.join(AUGMENT_MODES)}; got {self.augment!r}")
         parse_camera(self.camera)  # raises ValueError on a bad value
         need(self.camera != "none", "training needs the camera: the policy observes point clouds")
@@ -163,7 +172,8 @@ class TrainConfig:
 
     def agent_config(self) -> AgentConfig:
         return AgentConfig(preset=self.preset, loss=LossConfig(algo=self.algo, aux_weight=self.aux_weight,
-                                                               aux_symmetric=self.aux_symmetric),
+                                                               aux_symmetric=self.aux_symmetric,
+                                                               aux_on_policy_rows=self.policy_goals == "nearest"),
                            encoder_lr=self.encoder_lr, head_lr=self.head_lr, normalise=self.normalise,
                            augment=self.augment, goal_conditioned=self.goal_conditioned)
 

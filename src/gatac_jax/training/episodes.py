@@ -16,7 +16,12 @@ expert or policy, is chosen at the reset among the near-nearest as the one neare
 unobservable near-tie.
 
 Every row stores the expert's action for its state and the goal (the expert's grasp in the hand frame), as in
-GA-DDPG. The reward is sparse: 1 on an episode's last policy step if the lift succeeded, which is also the terminal
+GA-DDPG. With `nearest_policy_goals` the rows of a policy iteration store instead the grasp nearest the hand at
+that state (`Expert.nearest_goal`; GA-DDPG uses the nearest grasp in explore episodes without DAgger, until the
+first contact), a target the learner's own states define, on which the goal-aux losses then train on every such
+row (`LossConfig.aux_on_policy_rows`), not only on successful episodes. It is recomputed at every step, also on
+DAgger rows, whose action label still points at the episode's grasp (the default actor's action head does not
+read the goal), and after a contact (the policy phase ends at the trigger, before the hand closes). The reward is sparse: 1 on an episode's last policy step if the lift succeeded, which is also the terminal
 step (a fall ends the episode with 0).
 """
 
@@ -53,8 +58,8 @@ def _last_policy_step(policy_step: jax.Array) -> jax.Array:
 def training_episodes(env: GraspEnv, expert: Expert, act: ActFn, keys: jax.Array, object_ids: jax.Array,
                       expert_iteration: jax.Array, *, expert_init_max: int, dagger_steps: tuple[int, int],
                       dagger_prob: float, label_expert_init: bool = False, replan_candidates: int = 0,
-                      dart: DartConfig = GA_DDPG_DART, predict_goal: GoalFn | None = None
-                      ) -> tuple[dict, jax.Array, dict]:
+                      dart: DartConfig = GA_DDPG_DART, predict_goal: GoalFn | None = None,
+                      nearest_policy_goals: bool = False) -> tuple[dict, jax.Array, dict]:
     """One episode in each of B envs. keys (B, 2), object_ids (B,), expert_iteration () bool (traced).
 
     Returns (rows, row_mask, stats): rows maps every `replay.transition_spec` field to (T * B, ...) arrays
@@ -91,6 +96,9 @@ def training_episodes(env: GraspEnv, expert: Expert, act: ActFn, keys: jax.Array
             replan_action, replan_goal = jax.lax.cond(expert_iteration, lambda: (expert_action, goal), replanned)
             label_action = jnp.where(expert_acts[:, None], expert_action, replan_action)
             label_goal = jnp.where(expert_acts[:, None], goal, replan_goal)
+        if nearest_policy_goals:
+            label_goal = jax.lax.cond(expert_iteration, lambda: label_goal,
+                                      lambda: jax.vmap(expert.nearest_goal)(state))
         dart_executed, perturbed = jax.vmap(lambda k, s, a: dart_action(k, s, a, dart))(
             jax.random.split(k_dart, batch), step, expert_action)
         perturbed = perturbed & expert_iteration

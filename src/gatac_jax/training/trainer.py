@@ -147,7 +147,8 @@ class Trainer:
             self.env, self.expert, act, jax.random.split(k_episodes, cfg.num_envs), object_ids, expert_iteration,
             expert_init_max=0 if cfg.algo == "bc" else cfg.expert_init_max, dagger_steps=cfg.dagger_steps,
             dagger_prob=cfg.dagger_prob, label_expert_init=cfg.label_expert_init,
-            replan_candidates=cfg.replan_candidates, predict_goal=predict_goal)
+            replan_candidates=cfg.replan_candidates, predict_goal=predict_goal,
+            nearest_policy_goals=cfg.policy_goals == "nearest")
         if cfg.algo == "bc":  # GA-DDPG's BC keeps only successful expert episodes
             mask = mask & (~expert_iteration | rows["success"])
         # A row with a non-finite number would turn every parameter into NaN at its first update; the env already
