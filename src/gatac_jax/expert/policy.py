@@ -139,6 +139,13 @@ class Expert:
             local = local[grasp_id]
         return obj_rot @ local[..., :3, :3], obj_pos + local[..., :3, 3] @ obj_rot.T
 
+    def _hand_to_grasps(self, state):
+        """The object's grasps in the world (rotations (G, 3, 3), positions (G, 3)), the hand pose (pos (3,),
+        rot (3, 3)) and the hand-point distance (G,) m from the hand to each grasp."""
+        rots, poss = self._world_grasps(state)
+        hand_pos, hand_rot = control.hand_pose(state.data, self.env.index)
+        return rots, poss, hand_pos, hand_rot, hand_point_distances(hand_rot, hand_pos, rots, poss)
+
     def choose(self, state, candidates: int | None = None, preferred_goal: jax.Array | None = None) -> jax.Array:
         """Index of the grasp to pursue from `state` (see the module docstring).
 
@@ -147,10 +154,8 @@ class Expert:
         would cost 2 G solves per env and step. `preferred_goal` (7,) [qw, qx, qy, qz, tx, ty, tz] in the hand
         frame (the learner's prediction): with `config.follow_margin` > 0, the choice among the near-nearest."""
         cfg, env = self.config, self.env
-        rots, poss = self._world_grasps(state)
-        hand_pos, hand_rot = control.hand_pose(state.data, env.index)
+        rots, poss, hand_pos, hand_rot, cost = self._hand_to_grasps(state)
         valid = self.grasp_valid[state.info["object_id"]]
-        cost = hand_point_distances(hand_rot, hand_pos, rots, poss)
         order = None
         if candidates is not None and candidates < cost.shape[0]:
             order = jnp.argsort(cost + 1e3 * ~valid)[:candidates]  # 1e3 m: padding and invalid grasps last
@@ -181,9 +186,7 @@ class Expert:
         reset). Nearest by the hand-point distance that `choose` ranks with (L1 over control points in the world
         frame); GA-DDPG's `_get_nearest_goal_pose` takes the L1 in the hand frame, which can rank near-ties the
         other way."""
-        rots, poss = self._world_grasps(state)
-        hand_pos, hand_rot = control.hand_pose(state.data, self.env.index)
-        cost = hand_point_distances(hand_rot, hand_pos, rots, poss)
+        rots, poss, hand_pos, hand_rot, cost = self._hand_to_grasps(state)
         best = jnp.argmin(jnp.where(self.grasp_valid[state.info["object_id"]], cost, jnp.inf))
         return self.goal(hand_pos, hand_rot, poss[best], rots[best])
 
