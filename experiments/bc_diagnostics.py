@@ -11,7 +11,8 @@ and reports the BC point-matching loss (m, mean L1 over the 6 control points, as
             optimiser with its rates scaled), then its closed-loop success on the YCB proxies (10 episodes each, deterministic policy).
             With --teacher-forcing (and --set goal_conditioned=true) the action head reads the row's true goal in
             training and its own prediction when it acts: the privileged study's goal -> action map, fed the
-            goal head's estimate.
+            goal head's estimate. --train-fraction trains on the earliest part of the training rows only (a data
+            scaling curve with the same held-out rows). Reports held-out BC and goal-aux point matching.
   failures  how the run's deterministic policy fails on the YCB proxies (10 episodes each): how often the trigger
             (not the horizon) closed the hand, at which step, and how far the hand then was from the object's
             nearest grasp (GA-DDPG's hand-point distance, m).
@@ -26,13 +27,16 @@ and reports the BC point-matching loss (m, mean L1 over the 6 control points, as
             tier overruled it), and how much further the nearest clearly different grasp (> 5 cm from the nearest)
             is: a near-tie the cloud cannot show is a target a regression can only average.
   trainer   the trainer's own update (`agent.update` on half-expert / half-online batches, --algo) from scratch on
-            both final buffers, with the run's config, then the same closed-loop success.
+            both final buffers, with the run's config, then the same closed-loop success. --expert-batch draws the
+            batches from the expert buffer alone (the offline study's data, through the trainer's losses).
 
 Usage (docs/results.md lists what each gave):
   python experiments/bc_diagnostics.py features RUN
   python experiments/bc_diagnostics.py offline RUN --aux-weight 0.1 --lr-scale 3 --updates 6000 --eval-at 1500,3000,6000
   python experiments/bc_diagnostics.py offline RUN --set goal_conditioned=true --teacher-forcing --aux-weight 0.1 --lr-scale 3
+  python experiments/bc_diagnostics.py offline RUN --aux-weight 0.1 --lr-scale 3 --train-fraction 0.25
   python experiments/bc_diagnostics.py trainer RUN --algo tac --updates 3000
+  python experiments/bc_diagnostics.py trainer RUN --algo bc --expert-batch
   python experiments/bc_diagnostics.py failures RUN
   python experiments/bc_diagnostics.py privileged RUN --updates 4000
   python experiments/bc_diagnostics.py goal_error RUN
@@ -199,6 +203,8 @@ def study_offline(args) -> None:
     if args.teacher_forcing and not config.goal_conditioned:
         raise SystemExit("error: --teacher-forcing needs --set goal_conditioned=true")
     rows, n, split = expert_rows(carry)
+    train_rows = max(1, int(args.train_fraction * split))  # the first rows of the training split
+    print(f"{n} expert rows: training on the first {train_rows}, {n - split} held out", flush=True)
     if args.own:
         print(f"run's own actor: {closed_loop(run_config, carry.agent.actor_params)}", flush=True)
     agent_config = config.agent_config()
@@ -221,7 +227,7 @@ def study_offline(args) -> None:
     def chunk(params, state, ema, key):
         def one(carry, k):
             params, state, ema = carry
-            idx = jax.random.randint(k, (config.batch_size,), 0, split)
+            idx = jax.random.randint(k, (config.batch_size,), 0, train_rows)
             (_, (bc, _)), grads = jax.value_and_grad(loss, has_aux=True)(params, {f: v[idx] for f, v in rows.items()},
                                                                     jax.random.fold_in(k, 1))
             updates, state = opt.update(grads, state, params)
@@ -233,12 +239,15 @@ def study_offline(args) -> None:
         return params, state, ema, jnp.mean(bc)
 
     def held_out(params):
-        """Held-out BC (m) with the actor's own goal, as it acts."""
-        total = 0.0
+        """Held-out BC and goal-aux point matching (m), with the actor's own goal, as it acts."""
+        bc_sum = aux_sum = aux_rows = 0.0
         for lo in range(split, n, 512):
             hi = min(lo + 512, n)
-            total += float(loss(params, {f: v[lo:hi] for f, v in rows.items()}, forced=False)[1][0]) * (hi - lo)
-        return total / (n - split)
+            chunk_rows = {f: v[lo:hi] for f, v in rows.items()}
+            bc, aux = loss(params, chunk_rows, forced=False)[1]
+            successes = float(jnp.sum(chunk_rows["success"]))
+            bc_sum, aux_sum, aux_rows = bc_sum + float(bc) * (hi - lo), aux_sum + float(aux) * successes, aux_rows + successes
+        return f"held-out BC {bc_sum / (n - split):.4f} m, goal {aux_sum / max(aux_rows, 1.0):.4f} m"
 
     state, ema, t0 = opt.init(params), params, time.perf_counter()
     for i in range(args.updates // CHUNK):
@@ -246,10 +255,10 @@ def study_offline(args) -> None:
         done = (i + 1) * CHUNK
         if done in args.eval_at:
             print(f"aux {args.aux_weight:g}, lr x{args.lr_scale:g}, {done} updates: batch BC {float(bc):.4f} m, "
-                  f"held-out BC {held_out(params):.4f} m, {closed_loop(config, params)} "
+                  f"{held_out(params)}, {closed_loop(config, params)} "
                   f"({time.perf_counter() - t0:.0f} s)", flush=True)
             if args.ema:
-                print(f"  EMA {args.ema:g} of the weights: held-out BC {held_out(ema):.4f} m, "
+                print(f"  EMA {args.ema:g} of the weights: {held_out(ema)}, "
                       f"{closed_loop(config, ema)}", flush=True)
 
 
@@ -503,7 +512,8 @@ def study_trainer(args) -> None:
     def chunk(state, key):
         def one(state, k):
             k_sample, k_update = jax.random.split(k)
-            batch = replay.sample_mixture(expert, online, k_sample, config.batch_size)
+            batch = (replay.sample(expert, k_sample, config.batch_size) if args.expert_batch
+                     else replay.sample_mixture(expert, online, k_sample, config.batch_size))
             return agent.update(agent_config, state, batch, k_update, hyper)
 
         state, metrics = jax.lax.scan(one, state, jax.random.split(key, CHUNK))
@@ -535,10 +545,16 @@ def main() -> None:
                         "--set goal_conditioned=true); held-out BC and the closed loop use the predicted goal")
     p.add_argument("--own", action="store_true", help="offline: also evaluate the run's own actor first")
     p.add_argument("--algo", default="tac", choices=("bc", "ddpg", "tac"), help="trainer: the loss")
+    p.add_argument("--expert-batch", action="store_true",
+                   help="trainer: batches from the expert buffer alone (default: half expert, half online)")
+    p.add_argument("--train-fraction", type=float, default=1.0,
+                   help="offline: train on this fraction of the training rows (the earliest), in (0, 1]")
     args = p.parse_args()
     args.updates = args.updates or (4000 if args.study in ("features", "privileged") else 3000)
     if args.study in ("offline", "trainer") and args.updates < CHUNK:
         p.error(f"--updates must be >= {CHUNK}")
+    if not 0.0 < args.train_fraction <= 1.0:
+        p.error(f"--train-fraction must be in (0, 1], got {args.train_fraction}")
     args.eval_at = ({int(x) for x in args.eval_at.split(",")} if args.eval_at
                     else set(range(1000, args.updates + 1, 1000)) | {args.updates // CHUNK * CHUNK})
     enable_compilation_cache()
