@@ -245,8 +245,10 @@ def study_offline(args) -> None:
             hi = min(lo + 512, n)
             chunk_rows = {f: v[lo:hi] for f, v in rows.items()}
             bc, aux = loss(params, chunk_rows, forced=False)[1]
-            successes = float(jnp.sum(chunk_rows["success"]))
-            bc_sum, aux_sum, aux_rows = bc_sum + float(bc) * (hi - lo), aux_sum + float(aux) * successes, aux_rows + successes
+            successes = float(jnp.sum(chunk_rows["success"]))  # the goal-aux mean is over these rows only
+            bc_sum += float(bc) * (hi - lo)
+            aux_sum += float(aux) * successes
+            aux_rows += successes
         return f"held-out BC {bc_sum / (n - split):.4f} m, goal {aux_sum / max(aux_rows, 1.0):.4f} m"
 
     state, ema, t0 = opt.init(params), params, time.perf_counter()
