@@ -50,6 +50,7 @@ def _gate_main(argv):
     (train.main, ["--trigger-z", "0.09", "0.06"], "trigger-z"),
     (train.main, ["--augment", "rotate"], "--augment"),
     (train.main, ["--policy-goals", "hindsight"], "--policy-goals"),
+    (train.main, ["--expert-init-max", "-1"], "expert-init-max"),
 ])
 def test_entry_points_reject_bad_arguments(main, argv, message, capsys):
     with pytest.raises(SystemExit) as exc:

@@ -67,6 +67,12 @@ def parse_args(argv: list[str]) -> tuple[argparse.Namespace, TrainConfig]:
                    help="store each cloud's PointNet++ grouping with its replay row (default: cpu yes, paper no)")
     p.add_argument("--expert-ratio", type=float,
                    help=f"probability that an iteration is an expert (DART) iteration (default {d.expert_ratio})")
+    p.add_argument("--expert-init-max", type=int,
+                   help="policy iterations: the expert acts for the first k ~ U{0..MAX} steps (default: 15, bc 0, "
+                        "as GA-DDPG)")
+    p.add_argument("--explore", action=argparse.BooleanOptionalAction, default=None,
+                   help="policy iterations explore: tac samples from its policy, ddpg adds Gaussian noise; "
+                        "--no-explore acts with tanh(mean), as bc does (default: explore)")
     p.add_argument("--dagger-steps", type=int, nargs=2, metavar=("START", "STOP"),
                    help=f"policy steps [START, STOP) whose states may get the expert's label (default "
                         f"{d.dagger_steps[0]} {d.dagger_steps[1]}, GA-DDPG's)")
@@ -118,6 +124,7 @@ def parse_args(argv: list[str]) -> tuple[argparse.Namespace, TrainConfig]:
             num_envs=args.num_envs, updates=args.updates, batch_size=args.batch_size,
             updates_per_episode=args.updates_per_episode, replay_capacity=args.replay_capacity,
             store_groups=args.store_groups, expert_ratio=args.expert_ratio,
+            expert_init_max=args.expert_init_max, explore=args.explore,
             dagger_steps=tuple(args.dagger_steps) if args.dagger_steps else None, dagger_prob=args.dagger_prob,
             label_expert_init=args.label_expert_init, replan_candidates=args.replan_candidates,
             expert_follow_margin=args.expert_follow_margin, policy_goals=args.policy_goals,

@@ -81,3 +81,13 @@ def test_nearest_policy_goals_switch_the_goal_mask_and_older_checkpoints_keep_th
     assert older.policy_goals == "expert" and not older.agent_config().loss.aux_on_policy_rows
     with pytest.raises(ValueError, match="policy-goals"):
         with_preset("cpu", policy_goals="hindsight")
+
+
+def test_older_checkpoints_keep_the_expert_prefix_of_their_algorithm():
+    # Before `explore` existed, every config stored expert_init_max 15 and bc used 0 regardless.
+    for algo, steps in (("bc", 0), ("tac", 15)):
+        stored = {k: v for k, v in with_preset("cpu", algo=algo).to_dict().items() if k != "explore"}
+        older = TrainConfig.from_dict(dict(stored, expert_init_max=15))
+        assert older == with_preset("cpu", algo=algo) and older.expert_init_steps == steps
+    mine = with_preset("cpu", explore=False, expert_init_max=4)
+    assert TrainConfig.from_dict(mine.to_dict()) == mine

@@ -49,7 +49,8 @@ RESUMABLE_CHANGES = ("updates", "eval_every", "eval_episodes", "checkpoint_every
 # Fields added after checkpoints were first written, with the value those older runs used.
 FIELDS_ADDED_LATER: dict[str, Any] = {"trigger_z": [0.06, 0.11], "normalise": False, "augment": "none",
                                        "aux_symmetric": False, "goal_conditioned": False,
-                                       "expert_follow_margin": 0.0, "policy_goals": "expert"}
+                                       "expert_follow_margin": 0.0, "policy_goals": "expert",
+                                       "explore": True}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -90,7 +91,12 @@ class TrainConfig:
     store_groups: bool = True  # rows keep both clouds' PointNet++ grouping (`replay.group_spec`), computed once
     warmup_iterations: int = 1  # first iterations: expert episodes only, no updates (GA-DDPG fills for 10)
     expert_ratio: float = 0.5  # probability that an iteration is an expert (DART) iteration
-    expert_init_max: int = 15  # policy iterations: the expert acts for the first k ~ U{0..max} steps (not bc)
+    # Policy iterations: the expert acts for the first k ~ U{0..max} steps (GA-DDPG: 15 for its RL agents); None
+    # is the algorithm's own, 15, or 0 for bc (GA-DDPG's BC acts from the first step). See `expert_init_steps`.
+    expert_init_max: int | None = None
+    # Policy iterations explore: tac samples from its policy, ddpg adds clipped Gaussian noise to tanh(mean).
+    # False: they act with tanh(mean), as bc always does (its exploration is the expert's DART and DAgger labels).
+    explore: bool = True
     dagger_steps: tuple[int, int] = (6, 18)  # policy steps whose states may get an expert label, [start, stop)
     dagger_prob: float = 0.5
     # Policy iterations: also label the expert-acted first k steps (their action is the expert's). GA-DDPG keeps
@@ -142,7 +148,7 @@ class TrainConfig:
         need(self.eval_every >= 0 and self.warmup_iterations >= 0, "eval-every and warmup must be >= 0")
         need(0.0 <= self.expert_ratio <= 1.0 and 0.0 <= self.dagger_prob <= 1.0,
              "expert-ratio and dagger-prob must be in [0, 1]")
-        need(self.expert_init_max >= 0, "expert-init-max must be >= 0")
+        need(self.expert_init_max is None or self.expert_init_max >= 0, "expert-init-max must be >= 0")
         need(self.replan_candidates >= 0, f"replan-candidates must be >= 0, got {self.replan_candidates}")
         need(self.expert_follow_margin >= 0,
              f"expert-follow-margin must be >= 0, got {self.expert_follow_margin}")
@@ -157,6 +163,13 @@ class TrainConfig:
         need(self.camera != "none", "training needs the camera: the policy observes point clouds")
 
     # ----------------------------------------------------------------- derived
+    @property
+    def expert_init_steps(self) -> int:
+        """The most expert-acted first steps of a policy iteration (`expert_init_max`, or the algorithm's own)."""
+        if self.expert_init_max is not None:
+            return self.expert_init_max
+        return 0 if self.algo == "bc" else 15
+
     @property
     def updates_per_iteration(self) -> int:
         return max(1, round(self.updates_per_episode * self.num_envs))
@@ -192,6 +205,8 @@ class TrainConfig:
         unknown = sorted(set(data) - set(fields))
         if unknown:
             raise ValueError(f"unknown config fields {unknown}")
+        if "explore" not in data and data.get("expert_init_max") == 15:
+            data = dict(data, expert_init_max=None)  # older runs stored 15 for every algorithm; bc used 0
         data = {**FIELDS_ADDED_LATER, **data}
         return cls(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in data.items()})
 

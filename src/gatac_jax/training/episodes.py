@@ -3,7 +3,8 @@
 Training episodes follow GA-DDPG's schedule (`ga_ddpg.md` §4.3); per iteration the whole batch is either
 - an **expert iteration**: the expert acts throughout, with DART perturbations at steps 6-12 (rows flagged `dart`);
   every row carries the expert label and the `expert_episode` flag; or
-- a **policy iteration**: the expert acts for the first k ~ U{0..expert_init_max} steps of each env (not for bc),
+- a **policy iteration**: the expert acts for the first k ~ U{0..expert_init_max} steps of each env
+  (`TrainConfig.expert_init_steps`),
   then the learner's exploring policy does and the point-cloud trigger decides when to grasp. At DAgger steps
   (window `dagger_steps`, probability `dagger_prob`) the row gets the expert's label for the visited state;
   `label_expert_init` labels the expert-acted first k steps too (GA-DDPG does not). With `replan_candidates`

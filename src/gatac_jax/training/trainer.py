@@ -48,13 +48,14 @@ def _finite_rows(rows: dict[str, jax.Array]) -> jax.Array:
 
 def make_act(config: TrainConfig, actor_params: Any, deterministic: bool) -> episodes.ActFn:
     """The acting policy: tanh(mean) when deterministic (evaluation); else a sample from pi (tac), tanh(mean)
-    plus clipped Gaussian noise (ddpg), or tanh(mean) (bc: its exploration is the expert's DART and DAgger)."""
+    plus clipped Gaussian noise (ddpg), or tanh(mean) (bc, or any algorithm with `config.explore` off: its
+    exploration is then the expert's DART and DAgger)."""
     agent_config = config.agent_config()
 
     def act(obs, key):
         mean, log_std, goal = agent_config.actor.apply(actor_params, obs["points"], obs["valid"],
                                                        obs["remaining_steps"])
-        if deterministic or config.algo == "bc":
+        if deterministic or config.algo == "bc" or not config.explore:
             return losses.squash(mean)
         if config.algo == "tac":
             return losses.sample_action((mean, log_std, goal), key)[1]
@@ -145,7 +146,7 @@ class Trainer:
 
         rows, mask, stats = episodes.training_episodes(
             self.env, self.expert, act, jax.random.split(k_episodes, cfg.num_envs), object_ids, expert_iteration,
-            expert_init_max=0 if cfg.algo == "bc" else cfg.expert_init_max, dagger_steps=cfg.dagger_steps,
+            expert_init_max=cfg.expert_init_steps, dagger_steps=cfg.dagger_steps,
             dagger_prob=cfg.dagger_prob, label_expert_init=cfg.label_expert_init,
             replan_candidates=cfg.replan_candidates, predict_goal=predict_goal,
             nearest_policy_goals=cfg.policy_goals == "nearest")
