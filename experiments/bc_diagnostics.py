@@ -200,7 +200,7 @@ def study_offline(args) -> None:
 
     run_config, carry = load_run(args.run)
     config = with_overrides(run_config, args.set)
-    if args.teacher_forcing and not config.goal_conditioned:
+    if (args.teacher_forcing or config.teacher_forcing) and not config.goal_conditioned:
         raise SystemExit("error: --teacher-forcing needs --set goal_conditioned=true")
     rows, n, split = expert_rows(carry)
     train_rows = max(1, int(args.train_fraction * split))  # the first rows of the training split
@@ -214,14 +214,29 @@ def study_offline(args) -> None:
     opt = agent.optimizer(dataclasses.replace(defaults, encoder_lr=defaults.encoder_lr * args.lr_scale,
                                               head_lr=defaults.head_lr * args.lr_scale))
 
-    def loss(params, batch, key=None, forced=args.teacher_forcing):
+    loss_config = dataclasses.replace(agent_config.loss, aux_on_policy_rows=False)  # expert rows: successes
+    if config.goal_set_margin > 0:
+        if "object_id" not in rows:
+            raise SystemExit("error: a set-valued goal needs a run whose rows store object_id and object_pose")
+        from gatac_jax.objects import library
+
+        lib = library.load(config.objects, config.scale, count=config.object_count)
+        grasp_points = losses.grasp_control_points(jnp.asarray(lib.grasp_poses, jnp.float32))
+        grasp_valid = jnp.asarray(lib.grasp_valid)
+
+    def loss(params, batch, key=None, forced=args.teacher_forcing or config.teacher_forcing):
         if key is not None:
             batch = augment.augment_batch(batch, key, agent_config.augment)
         mean, _, goal = actor.apply(params, batch["points"], batch["valid"], batch["remaining"],
                                     goal_in=batch["goal"] if forced else None)
         bc = bc_loss(squash(mean), batch)
-        aux = losses.goal_loss(goal, batch["goal"], batch["success"], agent_config.loss.aux_symmetric)
-        return bc + args.aux_weight * aux, (bc, aux)
+        # The reported goal error is always to the expert's grasp; the trained one follows the config.
+        aux = losses.goal_loss(goal, batch["goal"], batch["success"], loss_config.aux_symmetric)
+        trained = aux
+        if config.goal_set_margin > 0:
+            trained = losses.goal_aux_loss(goal, losses.with_goal_sets(batch, grasp_points, grasp_valid),
+                                           loss_config)
+        return bc + args.aux_weight * trained, (bc, aux)
 
     @jax.jit
     def chunk(params, state, ema, key):

@@ -51,6 +51,9 @@ def _gate_main(argv):
     (train.main, ["--augment", "rotate"], "--augment"),
     (train.main, ["--policy-goals", "hindsight"], "--policy-goals"),
     (train.main, ["--expert-init-max", "-1"], "expert-init-max"),
+    (train.main, ["--goal-set-margin", "-0.1"], "goal-set-margin"),
+    (train.main, ["--teacher-forcing"], "teacher-forcing needs"),
+    (train.main, ["--goal-set-margin", "0.02", "--augment", "mirror"], "augment none"),
 ])
 def test_entry_points_reject_bad_arguments(main, argv, message, capsys):
     with pytest.raises(SystemExit) as exc:

@@ -51,6 +51,13 @@ def parse_args(argv: list[str]) -> tuple[argparse.Namespace, TrainConfig]:
                    help="goal-aux loss blind to the grasp's half turn about its approach axis (beyond GA-DDPG)")
     p.add_argument("--goal-conditioned", action=argparse.BooleanOptionalAction, default=None,
                    help="the actor's action head also reads its own goal prediction (beyond GA-DDPG)")
+    p.add_argument("--goal-set-margin", type=float,
+                   help="set-valued goal target: the goal-aux loss matches the grasp nearest the prediction among "
+                        "those at most this far (m of hand-point distance) further from the hand than the expert's "
+                        "(default 0: the expert's grasp alone, as GA-DDPG)")
+    p.add_argument("--teacher-forcing", action=argparse.BooleanOptionalAction, default=None,
+                   help="the goal-conditioned action head reads the expert's goal in the BC loss, its own "
+                        "prediction when acting (needs --goal-conditioned; beyond GA-DDPG)")
     p.add_argument("--seed", type=int, default=d.seed, help=f"PRNG seed (default {d.seed})")
     p.add_argument("--preset", choices=sorted(PRESET_DEFAULTS), default="cpu",
                    help="cpu (default: small encoder, sized for 2 cores) or paper (GA-DDPG's sizes, for a GPU)")
@@ -120,6 +127,7 @@ def parse_args(argv: list[str]) -> tuple[argparse.Namespace, TrainConfig]:
             args.preset, algo=args.algo, q=args.q, alpha=args.alpha, lam=args.lam, seed=args.seed,
             aux_weight=args.aux_weight, normalise=args.normalise, augment=args.augment,
             aux_symmetric=args.aux_symmetric, goal_conditioned=args.goal_conditioned,
+            goal_set_margin=args.goal_set_margin, teacher_forcing=args.teacher_forcing,
             encoder_lr=args.encoder_lr, head_lr=args.head_lr,
             num_envs=args.num_envs, updates=args.updates, batch_size=args.batch_size,
             updates_per_episode=args.updates_per_episode, replay_capacity=args.replay_capacity,

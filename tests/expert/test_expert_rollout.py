@@ -167,6 +167,24 @@ def test_replanned_dagger_labels_follow_the_visited_state(setup):
     assert np.isfinite(np.asarray(replanned["expert_action"])[mask]).all()
 
 
+def test_each_rows_object_pose_puts_its_goal_among_the_objects_grasps(setup):
+    """The rows' object pose in the hand frame and the grasp set give back the row's goal (the expert's grasp in
+    the hand frame): what a set-valued goal target (`losses.goal_set_points`) is built from."""
+    from gatac_jax.learn import losses
+
+    env, expert, _, _ = setup
+    for expert_iteration in (True, False):
+        rows, mask, _ = drift_episodes(env, expert, 0, False)(DRIFT_KEYS, jnp.array(expert_iteration))
+        mask = np.asarray(mask)
+        assert (np.asarray(rows["object_id"]) == 0).all()
+        set_points = losses.goal_set_points(losses.grasp_control_points(expert.grasp_poses), rows["object_id"],
+                                            rows["object_pose"])
+        goal_points = goal_control_points(rows["goal"])
+        to_set = np.asarray(jnp.mean(jnp.sum(jnp.abs(set_points - goal_points[:, None]), -1), -1))  # (R, G)
+        assert np.all(to_set.min(axis=1)[mask] < 1e-4)
+        assert np.all(np.sort(to_set, axis=1)[mask, 1] > 1e-3)  # one grasp of the set, not several
+
+
 def test_a_preferred_goal_picks_among_the_grasps_within_the_margin_only():
     from gatac_jax.expert.policy import preferred_grasp
 

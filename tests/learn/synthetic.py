@@ -11,7 +11,7 @@ NUM_POINTS = 128
 def synthetic_batch(key, batch_size=16, num_points=NUM_POINTS):
     """A batch with every field of `replay.transition_spec`, points on the faces of random boxes ~30 cm ahead."""
     ks = jax.random.split(key, 12)
-    spec = replay.transition_spec(num_points)
+    spec = replay.transition_spec(num_points, objects=True)
 
     def cloud(k):
         k1, k2, k3 = jax.random.split(k, 3)
@@ -37,6 +37,9 @@ def synthetic_batch(key, batch_size=16, num_points=NUM_POINTS):
         "expert_episode": jax.random.uniform(ks[11], (batch_size,)) > 0.5,
         "dart": jnp.zeros(batch_size, bool).at[0].set(True),
         "success": jnp.arange(batch_size) % 2 == 0,
+        "object_id": jnp.zeros(batch_size, jnp.int32),
+        "object_pose": jnp.concatenate([jnp.ones((batch_size, 1)), jnp.zeros((batch_size, 3)),
+                                        jnp.full((batch_size, 3), 0.3) * jnp.array([0.0, 0.0, 1.0])], axis=-1),
     }
     assert set(batch) == set(spec)
     return batch

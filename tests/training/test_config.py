@@ -86,8 +86,11 @@ def test_nearest_policy_goals_switch_the_goal_mask_and_older_checkpoints_keep_th
 def test_older_checkpoints_keep_the_expert_prefix_of_their_algorithm():
     # Before `explore` existed, every config stored expert_init_max 15 and bc used 0 regardless.
     for algo, steps in (("bc", 0), ("tac", 15)):
-        stored = {k: v for k, v in with_preset("cpu", algo=algo).to_dict().items() if k != "explore"}
-        older = TrainConfig.from_dict(dict(stored, expert_init_max=15))
-        assert older == with_preset("cpu", algo=algo) and older.expert_init_steps == steps
+        later = ("explore", "store_objects", "goal_set_margin", "teacher_forcing")
+        stored = {k: v for k, v in with_preset("cpu", algo=algo).to_dict().items() if k not in later}
+        for stored_max in (15, 7):
+            older = TrainConfig.from_dict(dict(stored, expert_init_max=stored_max))
+            assert older.expert_init_steps == (0 if algo == "bc" else {15: steps, 7: 7}[stored_max])
+            assert not older.store_objects and older.explore  # their buffers hold no objects
     mine = with_preset("cpu", explore=False, expert_init_max=4)
     assert TrainConfig.from_dict(mine.to_dict()) == mine

@@ -213,6 +213,13 @@ class GraspEnv:
         i = self.index.object_qpos
         return data.qpos[i : i + 3], data.qpos[i + 3 : i + 7]
 
+    def object_in_hand(self, data: mjx.Data) -> jax.Array:
+        """The object's pose in the hand frame, (7,) [qw, qx, qy, qz, tx, ty, tz] (m)."""
+        obj_pos, obj_quat = self.object_pose(data)
+        hand_pos, hand_rot = control.hand_pose(data, self.index)
+        rot = hand_rot.T @ geometry.quat_wxyz_to_matrix(obj_quat)
+        return jnp.concatenate([geometry.matrix_to_quat_wxyz(rot), hand_rot.T @ (obj_pos - hand_pos)])
+
     def step(self, state: State, action: jax.Array, close: jax.Array | bool = False,
              use_trigger: jax.Array | bool = True, observe: bool = True) -> State:
         """Advances one 0.15 s action. `action` (6,) = [dx, dy, dz, rx, ry, rz] in the hand frame (m, rad, 'sxyz');

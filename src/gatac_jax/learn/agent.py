@@ -42,6 +42,10 @@ class AgentConfig:
             raise ValueError(f"preset must be one of {sorted(PRESETS)}, got {self.preset!r}")
         if self.augment not in augment.MODES:
             raise ValueError(f"augment must be one of {', '.join(augment.MODES)}; got {self.augment!r}")
+        if self.loss.teacher_forcing and not self.goal_conditioned:
+            raise ValueError("teacher forcing needs the goal-conditioned actor")
+        if self.loss.goal_set_margin > 0 and self.augment != "none":
+            raise ValueError("the set-valued goal target does not mirror its grasp sets: use augment none")
 
     @property
     def encoder(self) -> pointnet2.PointNetConfig:

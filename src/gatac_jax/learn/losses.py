@@ -12,7 +12,9 @@ weight w is `LossConfig.aux_weight` (GA-DDPG: 1).
 Batch layout (leading axis B): points (B, N, 3) hand-frame m, valid (B, N), remaining (B,), action (B, 6),
 expert_action (B, 6), goal (B, 7), reward (B,), terminal (B,), expert (B,) bool (the row has an expert label),
 expert_episode (B,) bool (the expert acted), dart (B,) bool (a DART-perturbed step), success (B,) bool (the episode
-succeeded), next_points, next_valid, next_remaining.
+succeeded), next_points, next_valid, next_remaining; for a set-valued goal target (`LossConfig.goal_set_margin`) also
+goal_set_points (B, G, 6, 3) and goal_set_valid (B, G), the grasps of the row's object in its hand frame
+(`with_goal_sets`).
 """
 
 from __future__ import annotations
@@ -67,12 +69,22 @@ class LossConfig:
     # the goal heads on the learner's own states; a learner whose policy episodes succeed 0-16 % of the time
     # (the cpu default's) gets few such rows.
     aux_on_policy_rows: bool = False
+    # > 0 (m of hand-point distance): a set-valued goal target. A row's goal-aux loss is the point matching to the
+    # grasp nearest the prediction among the object's grasps that are at most this much further from the hand
+    # than the row's own goal (the expert's choice): a near-tie the cloud cannot resolve stops being a target
+    # the head can only average. Needs the batch's `goal_set_points` (`goal_set_points`). Beyond GA-DDPG.
+    goal_set_margin: float = 0.0
+    # The goal-conditioned action head reads the row's goal (the expert's grasp) in the BC loss instead of its
+    # own prediction (needs `Actor.goal_conditioned`); acting, it reads the prediction. Beyond GA-DDPG.
+    teacher_forcing: bool = False
 
     def __post_init__(self):
         if self.algo not in ("bc", "ddpg", "tac"):
             raise ValueError(f"algo must be one of bc, ddpg, tac; got {self.algo!r}")
         if self.aux_weight < 0:
             raise ValueError(f"aux_weight must be >= 0, got {self.aux_weight}")
+        if self.goal_set_margin < 0:
+            raise ValueError(f"goal_set_margin must be >= 0, got {self.goal_set_margin}")
 
 
 def masked_mean(x: jax.Array, mask: jax.Array) -> jax.Array:
@@ -112,6 +124,56 @@ def goal_loss(goal_pred: jax.Array, goal: jax.Array, mask: jax.Array, symmetric:
     return masked_mean(per_row, mask)
 
 
+def grasp_control_points(grasp_poses: jax.Array) -> jax.Array:
+    """Hand poses (..., 4, 4) -> their rotz control points (..., 6, 3) in the poses' frame."""
+    return jnp.einsum("...ij,pj->...pi", grasp_poses[..., :3, :3], CONTROL_POINTS_ROTZ) + grasp_poses[..., None, :3, 3]
+
+
+def goal_set_points(grasp_points: jax.Array, object_id: jax.Array, object_pose: jax.Array) -> jax.Array:
+    """The grasps of each row's object in that row's hand frame: grasp_points (K, G, 6, 3) object frame
+    (`grasp_control_points`), object_id (B,) int, object_pose (B, 7) [quat wxyz, t] the object in the hand frame
+    -> (B, G, 6, 3) m."""
+    rot = quat_wxyz_to_matrix(object_pose[:, :4])
+    return jnp.einsum("bij,bgpj->bgpi", rot, grasp_points[object_id]) + object_pose[:, None, None, 4:]
+
+
+def with_goal_sets(batch: dict[str, jax.Array], grasp_points: jax.Array, grasp_valid: jax.Array
+                   ) -> dict[str, jax.Array]:
+    """The batch plus the grasps of each row's object in its hand frame, for `goal_set_loss`: goal_set_points
+    (B, G, 6, 3) and goal_set_valid (B, G), from grasp_points (K, G, 6, 3) and grasp_valid (K, G)."""
+    ids = batch["object_id"]
+    return dict(batch, goal_set_points=goal_set_points(grasp_points, ids, batch["object_pose"]),
+                goal_set_valid=grasp_valid[ids])
+
+
+def _pm_rows(points_a: jax.Array, points_b: jax.Array) -> jax.Array:
+    """Point matching per row (no batch mean): (..., 6, 3) x (..., 6, 3) -> (...)."""
+    return jnp.mean(jnp.sum(jnp.abs(points_a - points_b), axis=-1), axis=-1)
+
+
+def goal_set_loss(goal_pred: jax.Array, goal: jax.Array, set_points: jax.Array, set_valid: jax.Array,
+                  mask: jax.Array, margin: float) -> jax.Array:
+    """Set-valued goal-aux loss (`LossConfig.goal_set_margin`): per row, the point matching of the prediction
+    (B, 7) to the nearest of the stored goal (B, 7) and the valid grasps of `set_points` (B, G, 6, 3)
+    (`set_valid` (B, G)) whose hand-point distance from the hand (the frame's origin) is at most `margin` more
+    than the stored goal's; mean over the masked rows."""
+    pred, target = goal_control_points(goal_pred), goal_control_points(goal)
+    hand = CONTROL_POINTS_ROTZ
+    near = set_valid & (_pm_rows(hand, set_points) <= _pm_rows(hand, target)[:, None] + margin)
+    to_set = jnp.where(near, _pm_rows(pred[:, None], set_points), jnp.inf)
+    per_row = jnp.minimum(_pm_rows(pred, target), jnp.min(to_set, axis=1))
+    return masked_mean(per_row, mask)
+
+
+def goal_aux_loss(goal_pred: jax.Array, batch: dict[str, jax.Array], config: "LossConfig") -> jax.Array:
+    """The goal-aux loss of a goal head's prediction (B, 7) on the batch, as `config` asks for."""
+    mask = goal_mask(batch, config)
+    if config.goal_set_margin > 0:
+        return goal_set_loss(goal_pred, batch["goal"], batch["goal_set_points"], batch["goal_set_valid"], mask,
+                             config.goal_set_margin)
+    return goal_loss(goal_pred, batch["goal"], mask, config.aux_symmetric)
+
+
 def goal_mask(batch: dict[str, jax.Array], config: LossConfig) -> jax.Array:
     """(B,) bool: the rows the goal-aux losses train on (see `LossConfig.aux_on_policy_rows`)."""
     if config.aux_on_policy_rows:
@@ -147,7 +209,7 @@ def critic_loss(critic_params, critic_target, actor_params, actor_target, batch,
     """Returns (loss, metrics). Gradients flow into `critic_params` only."""
     groups, next_groups = _groups(batch), _groups(batch, "next_")
     q1, q2, goal_pred = critic_apply(critic_params, *_obs(batch), batch["action"], groups=groups)
-    aux = goal_loss(goal_pred, batch["goal"], goal_mask(batch, config), config.aux_symmetric)
+    aux = goal_aux_loss(goal_pred, batch, config)
     metrics = {"critic_aux": aux, "q1": jnp.mean(q1)}
     aux = config.aux_weight * aux
     if config.algo == "bc":
@@ -182,11 +244,17 @@ def actor_loss(actor_params, critic_params, batch, key, hyper: Hyper, apply_rl: 
     """Returns (loss, metrics). Gradients flow into `actor_params` only; `apply_rl` () gates the delayed RL term."""
     obs = _obs(batch)
     groups = _groups(batch)
-    out = actor_apply(actor_params, *obs, groups=groups)
+    # Teacher forcing: the action head reads the expert's goal for BC; the RL term (not bc's) needs the mean of the
+    # acting policy, which reads the prediction, so it costs a second forward pass there.
+    forced = batch["goal"] if config.teacher_forcing else None
+    out = actor_apply(actor_params, *obs, groups=groups, goal_in=forced if config.algo == "bc" else None)
     mean, log_std, goal_pred = out
-    bc = point_matching(action_control_points(squash(mean)), action_control_points(batch["expert_action"]),
+    bc_mean = mean
+    if forced is not None and config.algo != "bc":
+        bc_mean = actor_apply(actor_params, *obs, groups=groups, goal_in=forced)[0]
+    bc = point_matching(action_control_points(squash(bc_mean)), action_control_points(batch["expert_action"]),
                         batch["expert"])
-    aux = goal_loss(goal_pred, batch["goal"], goal_mask(batch, config), config.aux_symmetric)
+    aux = goal_aux_loss(goal_pred, batch, config)
     metrics = {"bc": bc, "actor_aux": aux, "log_std": jnp.mean(log_std)}
     aux = config.aux_weight * aux
     if config.algo == "bc":

@@ -32,10 +32,16 @@ def group_spec(encoder: PointNetConfig) -> dict[str, tuple[tuple[int, ...], np.d
             "groups_balls2": ((m2, k2), jnp.int16), "groups_ok2": ((m2, k2), jnp.bool_)}
 
 
-def transition_spec(num_points: int, encoder: PointNetConfig | None = None
+# The row's object and its pose in the hand frame [qw, qx, qy, qz, tx, ty, tz]: with the grasp sets, the grasps of
+# a set-valued goal target (`losses.goal_set_points`).
+OBJECT_FIELDS = {"object_id": ((), jnp.int32), "object_pose": ((7,), jnp.float32)}
+
+
+def transition_spec(num_points: int, encoder: PointNetConfig | None = None, objects: bool = False
                     ) -> dict[str, tuple[tuple[int, ...], np.dtype]]:
     """Field name -> (per-row shape, storage dtype). With `encoder`, each row also stores the grouping of both
-    clouds (FPS and ball-query indices): it depends on the points alone, so the update need not recompute it."""
+    clouds (FPS and ball-query indices): it depends on the points alone, so the update need not recompute it.
+    With `objects`, it also stores `OBJECT_FIELDS` (32 B)."""
     obs = {"points": ((num_points, 3), jnp.float16), "valid": ((num_points,), jnp.bool_),
            "remaining": ((), jnp.float32)}
     if encoder is not None:
@@ -48,12 +54,14 @@ def transition_spec(num_points: int, encoder: PointNetConfig | None = None
         "expert": ((), jnp.bool_), "expert_episode": ((), jnp.bool_), "dart": ((), jnp.bool_),
         "success": ((), jnp.bool_),
     })
+    if objects:
+        spec.update(OBJECT_FIELDS)
     return spec
 
 
-def transition_bytes(num_points: int, encoder: PointNetConfig | None = None) -> int:
+def transition_bytes(num_points: int, encoder: PointNetConfig | None = None, objects: bool = False) -> int:
     return sum(int(np.prod(shape, dtype=np.int64)) * np.dtype(dtype).itemsize
-               for shape, dtype in transition_spec(num_points, encoder).values())
+               for shape, dtype in transition_spec(num_points, encoder, objects).values())
 
 
 @jax.tree_util.register_dataclass
@@ -70,11 +78,12 @@ class Replay:
         return next(iter(self.data.values())).shape[0]
 
 
-def init(capacity: int, num_points: int, encoder: PointNetConfig | None = None) -> Replay:
-    """An empty buffer; with `encoder`, rows also hold both clouds' grouping (`transition_spec`)."""
+def init(capacity: int, num_points: int, encoder: PointNetConfig | None = None, objects: bool = False) -> Replay:
+    """An empty buffer; with `encoder`, rows also hold both clouds' grouping, with `objects` the row's object
+    (`transition_spec`)."""
     if capacity < 1:
         raise ValueError(f"replay capacity must be >= 1, got {capacity}")
-    spec = transition_spec(num_points, encoder)
+    spec = transition_spec(num_points, encoder, objects)
     data = {k: jnp.zeros((capacity,) + shape, dtype) for k, (shape, dtype) in spec.items()}
     return Replay(data, jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32))
 

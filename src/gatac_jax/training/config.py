@@ -50,7 +50,8 @@ RESUMABLE_CHANGES = ("updates", "eval_every", "eval_episodes", "checkpoint_every
 FIELDS_ADDED_LATER: dict[str, Any] = {"trigger_z": [0.06, 0.11], "normalise": False, "augment": "none",
                                        "aux_symmetric": False, "goal_conditioned": False,
                                        "expert_follow_margin": 0.0, "policy_goals": "expert",
-                                       "explore": True}
+                                       "explore": True, "goal_set_margin": 0.0, "teacher_forcing": False,
+                                       "store_objects": False}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -77,6 +78,12 @@ class TrainConfig:
     augment: str = "none"
     aux_symmetric: bool = False
     goal_conditioned: bool = False
+    # A set-valued goal target (`LossConfig.goal_set_margin`, m; 0: the row's goal alone, GA-DDPG's) and teacher
+    # forcing of the goal-conditioned action head (`LossConfig.teacher_forcing`), beyond GA-DDPG: together the
+    # goal head may pick any grasp the cloud cannot tell from the expert's choice, and the action head turns it
+    # into an action.
+    goal_set_margin: float = 0.0
+    teacher_forcing: bool = False
     seed: int = 0
     preset: str = "cpu"  # encoder size (learn/pointnet2.py) and the defaults in PRESET_DEFAULTS
     objects: str = "train"  # train (procedural shapes), ycb, or a mesh file / folder
@@ -89,6 +96,7 @@ class TrainConfig:
     updates_per_episode: float = 20 / 7  # GA-DDPG: 20 updates per iteration of 7 one-episode workers
     replay_capacity: int = 30_000  # transitions per buffer (expert and online)
     store_groups: bool = True  # rows keep both clouds' PointNet++ grouping (`replay.group_spec`), computed once
+    store_objects: bool = True  # rows keep their object's id and pose in the hand frame (`replay.OBJECT_FIELDS`)
     warmup_iterations: int = 1  # first iterations: expert episodes only, no updates (GA-DDPG fills for 10)
     expert_ratio: float = 0.5  # probability that an iteration is an expert (DART) iteration
     # Policy iterations: the expert acts for the first k ~ U{0..max} steps (GA-DDPG: 15 for its RL agents); None
@@ -159,6 +167,14 @@ class TrainConfig:
         need(self.policy_goals in POLICY_GOALS,
              f"policy-goals must be one of {', '.join(POLICY_GOALS)}; got {self.policy_goals!r}")
         need(self.augment in AUGMENT_MODES, f"augment must be one of {', '.join(AUGMENT_MODES)}; got {self.augment!r}")
+        need(self.goal_set_margin >= 0, f"goal-set-margin must be >= 0, got {self.goal_set_margin}")
+        need(not self.teacher_forcing or self.goal_conditioned, "teacher-forcing needs --goal-conditioned")
+        need(self.goal_set_margin == 0 or self.augment == "none", "goal-set-margin needs --augment none")
+        need(self.goal_set_margin == 0 or not self.aux_symmetric, "goal-set-margin replaces --aux-symmetric "
+             "(the grasp sets hold both half turns)")
+        need(self.goal_set_margin == 0 or self.store_objects, "goal-set-margin needs rows that store their object")
+        need(not self.teacher_forcing or self.policy_goals == "expert",
+             "teacher-forcing needs --policy-goals expert (the goal its action labels point at)")
         parse_camera(self.camera)  # raises ValueError on a bad value
         need(self.camera != "none", "training needs the camera: the policy observes point clouds")
 
@@ -186,7 +202,9 @@ class TrainConfig:
     def agent_config(self) -> AgentConfig:
         return AgentConfig(preset=self.preset, loss=LossConfig(algo=self.algo, aux_weight=self.aux_weight,
                                                                aux_symmetric=self.aux_symmetric,
-                                                               aux_on_policy_rows=self.policy_goals == "nearest"),
+                                                               aux_on_policy_rows=self.policy_goals == "nearest",
+                                                               goal_set_margin=self.goal_set_margin,
+                                                               teacher_forcing=self.teacher_forcing),
                            encoder_lr=self.encoder_lr, head_lr=self.head_lr, normalise=self.normalise,
                            augment=self.augment, goal_conditioned=self.goal_conditioned)
 
@@ -205,8 +223,10 @@ class TrainConfig:
         unknown = sorted(set(data) - set(fields))
         if unknown:
             raise ValueError(f"unknown config fields {unknown}")
-        if "explore" not in data and data.get("expert_init_max") == 15:
-            data = dict(data, expert_init_max=None)  # older runs stored 15 for every algorithm; bc used 0
+        if "explore" not in data:  # older runs stored 15 for every algorithm, and bc used 0 whatever it stored
+            data = dict(data, expert_init_max=None if data.get("algo") == "bc" else data.get("expert_init_max"))
+            if data["expert_init_max"] == 15:
+                data["expert_init_max"] = None
         data = {**FIELDS_ADDED_LATER, **data}
         return cls(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in data.items()})
 

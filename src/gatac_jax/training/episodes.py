@@ -112,6 +112,7 @@ def training_episodes(env: GraspEnv, expert: Expert, act: ActFn, keys: jax.Array
             dagger = dagger | expert_acts
         row = {**_obs_row(state.obs), **_obs_row(next_state.obs, "next_"), "action": action,
                "expert_action": label_action, "goal": label_goal,
+               "object_id": state.info["object_id"], "object_pose": jax.vmap(env.object_in_hand)(state.data),
                "expert": expert_iteration | dagger, "expert_episode": jnp.broadcast_to(expert_iteration, (batch,)),
                "dart": perturbed & next_state.info["policy_step"], "policy_step": next_state.info["policy_step"]}
         return next_state, row

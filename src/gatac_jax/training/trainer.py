@@ -73,8 +73,8 @@ def init_carry(config: TrainConfig) -> Carry:
     n = config.env_config().num_points
     encoder = PRESETS[config.preset] if config.store_groups else None
     carry = Carry(agent=agent.init(k_agent, config.agent_config(), n),
-                  expert_buffer=replay.init(config.replay_capacity, n, encoder),
-                  online_buffer=replay.init(config.replay_capacity, n, encoder),
+                  expert_buffer=replay.init(config.replay_capacity, n, encoder, config.store_objects),
+                  online_buffer=replay.init(config.replay_capacity, n, encoder, config.store_objects),
                   key=key, iteration=jnp.zeros((), jnp.int32))
     # Targets start as the very arrays of the online parameters; the iteration donates its carry, and XLA
     # refuses to donate one buffer twice, so every leaf gets its own.
@@ -126,6 +126,9 @@ class Trainer:
         self.expert = Expert(self.env, library.grasp_poses, library.grasp_valid,
                              ExpertConfig(follow_margin=config.expert_follow_margin))
         self.evaluator = PolicyEvaluator(config, library.objects if eval_objects is None else eval_objects)
+        # (K, G, 6, 3) control points of every grasp in its object's frame, for a set-valued goal target.
+        self.grasp_points = losses.grasp_control_points(jnp.asarray(library.grasp_poses, jnp.float32))
+        self.grasp_valid = jnp.asarray(library.grasp_valid)
         self.iteration = jax.jit(self._iteration, donate_argnums=0)
 
     def init(self) -> Carry:
@@ -167,6 +170,8 @@ class Trainer:
             def one(train_state, key):
                 k_sample, k_update = jax.random.split(key)
                 batch = replay.sample_mixture(expert_buffer, online_buffer, k_sample, cfg.batch_size)
+                if cfg.goal_set_margin > 0:
+                    batch = losses.with_goal_sets(batch, self.grasp_points, self.grasp_valid)
                 return agent.update(self.agent_config, train_state, batch, k_update, hyper)
 
             train_state, metrics = jax.lax.scan(one, train_state,
