@@ -74,3 +74,14 @@ def test_expert_gate_reports_a_bad_mesh_or_camera_in_one_line(tmp_path, capsys):
     assert "--scale" in capsys.readouterr().err
     assert gate.main(["--objects", "ycb", "--camera", "5"]) == 2
     assert "camera" in capsys.readouterr().err
+
+
+def test_training_can_be_interrupted_even_when_started_with_sigint_ignored():
+    import signal
+
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)  # as a background job of a non-interactive shell
+    try:
+        train.interruptible()
+        assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    finally:
+        signal.signal(signal.SIGINT, previous)

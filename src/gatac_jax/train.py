@@ -17,6 +17,7 @@ import functools
 import json
 import logging
 import math
+import signal
 import sys
 import time
 from pathlib import Path
@@ -161,8 +162,16 @@ def _fail(message: str) -> int:
     return 2
 
 
+def interruptible() -> None:
+    """Ctrl-C (SIGINT) stops the run between iterations even where the shell started it in the background: a
+    non-interactive shell starts background jobs with SIGINT ignored, and Python then never raises
+    KeyboardInterrupt, so `timeout -s INT` (experiments/gpu_variants.sh) or `kill -INT` had no effect."""
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+
+
 def main(argv: list[str] | None = None) -> int:
     args, config = parse_args(sys.argv[1:] if argv is None else argv)
+    interruptible()
     quiet_logging()
     enable_compilation_cache()
     from gatac_jax.objects.mesh_import import MeshImportError
@@ -185,6 +194,11 @@ def main(argv: list[str] | None = None) -> int:
         return _train(args, config, run_dir, start_progress)
     except (MeshImportError, checkpoint.CheckpointError, ValueError) as err:
         return _fail(str(err))
+    except KeyboardInterrupt:
+        step = checkpoint.latest_step(run_dir)
+        print(f"interrupted: {run_dir} keeps checkpoint {step}; --resume continues from it" if step is not None
+              else f"interrupted before the first checkpoint of {run_dir}", file=sys.stderr)
+        return 130
 
 
 @functools.lru_cache(maxsize=2)
