@@ -106,7 +106,7 @@ def goal_control_points(goal: jax.Array) -> jax.Array:
 
 def point_matching(points_a: jax.Array, points_b: jax.Array, mask: jax.Array) -> jax.Array:
     """GA-DDPG's PM loss: L1 over xyz, mean over the 6 points and the masked batch."""
-    return masked_mean(jnp.mean(jnp.sum(jnp.abs(points_a - points_b), axis=-1), axis=-1), mask)
+    return masked_mean(_pm_rows(points_a, points_b), mask)
 
 
 # The rotz control points of a grasp turned by pi about its approach axis: the two fingers' points swap.
@@ -117,9 +117,9 @@ def goal_loss(goal_pred: jax.Array, goal: jax.Array, mask: jax.Array, symmetric:
     """Goal-aux point matching of predicted and stored goals (B, 7) over the masked rows; `symmetric` takes the
     nearer of the stored grasp and its half-turned twin for each row."""
     pred, target = goal_control_points(goal_pred), goal_control_points(goal)
-    per_row = jnp.mean(jnp.sum(jnp.abs(pred - target), axis=-1), axis=-1)
+    per_row = _pm_rows(pred, target)
     if symmetric:
-        flipped = jnp.mean(jnp.sum(jnp.abs(pred - target[:, FLIPPED_POINTS]), axis=-1), axis=-1)
+        flipped = _pm_rows(pred, target[:, FLIPPED_POINTS])
         per_row = jnp.minimum(per_row, flipped)
     return masked_mean(per_row, mask)
 
