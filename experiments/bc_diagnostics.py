@@ -194,9 +194,8 @@ def study_offline(args) -> None:
     import optax
 
     from gatac_jax.learn import agent
-    from gatac_jax.learn.networks import squash
-
     from gatac_jax.learn import augment, losses
+    from gatac_jax.learn.networks import select_dense_grasp, squash
 
     run_config, carry = load_run(args.run)
     config = with_overrides(run_config, args.set)
@@ -215,9 +214,10 @@ def study_offline(args) -> None:
                                               head_lr=defaults.head_lr * args.lr_scale))
 
     loss_config = dataclasses.replace(agent_config.loss, aux_on_policy_rows=False)  # expert rows: successes
-    if config.goal_set_margin > 0:
+    dense = loss_config.dense_radius > 0
+    if loss_config.needs_goal_sets:
         if "object_id" not in rows:
-            raise SystemExit("error: a set-valued goal needs a run whose rows store object_id and object_pose")
+            raise SystemExit("error: a set-valued or dense goal needs a run whose rows store object_id and object_pose")
         from gatac_jax.objects import library
 
         lib = library.load(config.objects, config.scale, count=config.object_count)
@@ -225,25 +225,41 @@ def study_offline(args) -> None:
         grasp_valid = jnp.asarray(lib.grasp_valid)
 
     def loss(params, batch, key=None, forced=args.teacher_forcing or config.teacher_forcing):
+        """Returns (loss, (BC, goal-aux to the expert's grasp, and for a dense head (else 0): its chosen grasp's
+        point matching to the expert's grasp and to the nearest grasp of the set, and its own loss))."""
         if key is not None:
             batch = augment.augment_batch(batch, key, agent_config.augment)
-        mean, _, goal = actor.apply(params, batch["points"], batch["valid"], batch["remaining"],
-                                    goal_in=batch["goal"] if forced else None)
+        if loss_config.needs_goal_sets:
+            batch = losses.with_goal_sets(batch, grasp_points, grasp_valid)
+        inputs = (params, batch["points"], batch["valid"], batch["remaining"])
+        goal_in = batch["goal"] if forced else None
+        if dense:
+            (mean, _, goal), sown = actor.apply(*inputs, goal_in=goal_in, mutable=["intermediates"])
+            grasps, logits, centre_xyz, centre_valid = sown["intermediates"]["dense_grasps"][0]
+            match, score = losses.dense_grasp_loss(grasps, logits, centre_xyz, centre_valid,
+                                                   batch["goal_set_points"], batch["goal_set_valid"],
+                                                   loss_config.dense_radius)
+            chosen = select_dense_grasp(grasps, logits, centre_valid, goal)
+            dense_goal = losses.goal_loss(chosen, batch["goal"], batch["success"], False)
+            to_set = jnp.where(batch["goal_set_valid"], losses._pm_rows(losses.goal_control_points(chosen)[:, None],
+                                                                        batch["goal_set_points"]), jnp.inf)
+            dense_to_set = jnp.mean(jnp.min(to_set, axis=1))
+            dense_loss = loss_config.dense_weight * (match + losses.DENSE_SCORE_WEIGHT * score)
+        else:
+            mean, _, goal = actor.apply(*inputs, goal_in=goal_in)
+            dense_goal = dense_loss = dense_to_set = match = jnp.float32(0.0)
         bc = bc_loss(squash(mean), batch)
         # The reported goal error is always to the expert's grasp; the trained one follows the config.
         aux = losses.goal_loss(goal, batch["goal"], batch["success"], loss_config.aux_symmetric)
-        trained = aux
-        if config.goal_set_margin > 0:
-            trained = losses.goal_aux_loss(goal, losses.with_goal_sets(batch, grasp_points, grasp_valid),
-                                           loss_config)
-        return bc + args.aux_weight * trained, (bc, aux)
+        trained = losses.goal_aux_loss(goal, batch, loss_config) if config.goal_set_margin > 0 else aux
+        return bc + args.aux_weight * trained + dense_loss, (bc, aux, dense_goal, dense_to_set, match)
 
     @jax.jit
     def chunk(params, state, ema, key):
         def one(carry, k):
             params, state, ema = carry
             idx = jax.random.randint(k, (config.batch_size,), 0, train_rows)
-            (_, (bc, _)), grads = jax.value_and_grad(loss, has_aux=True)(params, {f: v[idx] for f, v in rows.items()},
+            (_, (bc, *_)), grads = jax.value_and_grad(loss, has_aux=True)(params, {f: v[idx] for f, v in rows.items()},
                                                                     jax.random.fold_in(k, 1))
             updates, state = opt.update(grads, state, params)
             params = optax.apply_updates(params, updates)
@@ -255,16 +271,23 @@ def study_offline(args) -> None:
 
     def held_out(params):
         """Held-out BC and goal-aux point matching (m), with the actor's own goal, as it acts."""
-        bc_sum = aux_sum = aux_rows = 0.0
+        bc_sum = aux_sum = dense_sum = aux_rows = to_set_sum = match_sum = 0.0
         for lo in range(split, n, 512):
             hi = min(lo + 512, n)
             chunk_rows = {f: v[lo:hi] for f, v in rows.items()}
-            bc, aux = loss(params, chunk_rows, forced=False)[1]
+            bc, aux, dense_goal, to_set, match = loss(params, chunk_rows, forced=False)[1]
+            to_set_sum += float(to_set) * (hi - lo)
+            match_sum += float(match) * (hi - lo)
             successes = float(jnp.sum(chunk_rows["success"]))  # the goal-aux mean is over these rows only
             bc_sum += float(bc) * (hi - lo)
             aux_sum += float(aux) * successes
+            dense_sum += float(dense_goal) * successes
             aux_rows += successes
-        return f"held-out BC {bc_sum / (n - split):.4f} m, goal {aux_sum / max(aux_rows, 1.0):.4f} m"
+        text = f"held-out BC {bc_sum / (n - split):.4f} m, goal {aux_sum / max(aux_rows, 1.0):.4f} m"
+        if dense:
+            text += (f", dense: chosen grasp to the expert's {dense_sum / max(aux_rows, 1.0):.4f} m, to the set's "
+                     f"nearest {to_set_sum / (n - split):.4f} m, per-centre match {match_sum / (n - split):.4f} m")
+        return text
 
     state, ema, t0 = opt.init(params), params, time.perf_counter()
     for i in range(args.updates // CHUNK):

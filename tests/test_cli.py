@@ -54,6 +54,9 @@ def _gate_main(argv):
     (train.main, ["--goal-set-margin", "-0.1"], "goal-set-margin"),
     (train.main, ["--teacher-forcing"], "teacher-forcing needs"),
     (train.main, ["--goal-set-margin", "0.02", "--augment", "mirror"], "augment none"),
+    (train.main, ["--dense-radius", "0.03"], "needs --goal-conditioned"),
+    (train.main, ["--dense-radius", "-0.03", "--goal-conditioned"], "dense-radius"),
+    (train.main, ["--dense-radius", "0.03", "--goal-conditioned", "--augment", "mirror"], "augment none"),
 ])
 def test_entry_points_reject_bad_arguments(main, argv, message, capsys):
     with pytest.raises(SystemExit) as exc:

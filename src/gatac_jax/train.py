@@ -59,6 +59,11 @@ def parse_args(argv: list[str]) -> tuple[argparse.Namespace, TrainConfig]:
     p.add_argument("--teacher-forcing", action=argparse.BooleanOptionalAction, default=None,
                    help="the goal-conditioned action head reads the expert's goal in the BC loss, its own "
                         "prediction when acting (needs --goal-conditioned; beyond GA-DDPG)")
+    p.add_argument("--dense-radius", type=float,
+                   help="> 0: a dense grasp head (each encoder centre predicts the grasp nearest the hand among "
+                        "those whose contact point is within this many m of it) feeds the goal-conditioned action "
+                        "head (needs --goal-conditioned; default 0: off, as GA-DDPG)")
+    p.add_argument("--dense-weight", type=float, help="weight of the dense grasp loss (default 1)")
     p.add_argument("--seed", type=int, default=d.seed, help=f"PRNG seed (default {d.seed})")
     p.add_argument("--preset", choices=sorted(PRESET_DEFAULTS), default="cpu",
                    help="cpu (default: small encoder, sized for 2 cores) or paper (GA-DDPG's sizes, for a GPU)")
@@ -129,7 +134,7 @@ def parse_args(argv: list[str]) -> tuple[argparse.Namespace, TrainConfig]:
             aux_weight=args.aux_weight, normalise=args.normalise, augment=args.augment,
             aux_symmetric=args.aux_symmetric, goal_conditioned=args.goal_conditioned,
             goal_set_margin=args.goal_set_margin, teacher_forcing=args.teacher_forcing,
-            encoder_lr=args.encoder_lr, head_lr=args.head_lr,
+            dense_radius=args.dense_radius, dense_weight=args.dense_weight, encoder_lr=args.encoder_lr, head_lr=args.head_lr,
             num_envs=args.num_envs, updates=args.updates, batch_size=args.batch_size,
             updates_per_episode=args.updates_per_episode, replay_capacity=args.replay_capacity,
             store_groups=args.store_groups, expert_ratio=args.expert_ratio,
@@ -271,6 +276,13 @@ def _train(args, config: TrainConfig, run_dir: Path, start_progress: dict) -> in
             carry, metrics = compiled(carry, hyper)
             metrics = {k: float(v) for k, v in jax.device_get(metrics).items()}
             dt = time.perf_counter() - t_it
+            bad = sorted(k for k, v in metrics.items() if not math.isfinite(v))
+            if bad:  # the carry is lost: stop before it reaches a checkpoint
+                last = checkpoint.latest_step(run_dir)
+                print(f"error: iteration {it + 1} turned non-finite ({', '.join(bad[:4])}); nothing of it was "
+                      f"saved; the last checkpoint is {last if last is not None else 'none'}", file=sys.stderr)
+                return 1
+
             if profiling and it == start + 3:
                 jax.profiler.stop_trace()
                 profiling = False

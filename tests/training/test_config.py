@@ -86,7 +86,7 @@ def test_nearest_policy_goals_switch_the_goal_mask_and_older_checkpoints_keep_th
 def test_older_checkpoints_keep_the_expert_prefix_of_their_algorithm():
     # Before `explore` existed, every config stored expert_init_max 15 and bc used 0 regardless.
     for algo, steps in (("bc", 0), ("tac", 15)):
-        later = ("explore", "store_objects", "goal_set_margin", "teacher_forcing")
+        later = ("explore", "store_objects", "goal_set_margin", "teacher_forcing", "dense_radius", "dense_weight")
         stored = {k: v for k, v in with_preset("cpu", algo=algo).to_dict().items() if k not in later}
         for stored_max in (15, 7):
             older = TrainConfig.from_dict(dict(stored, expert_init_max=stored_max))
@@ -94,3 +94,12 @@ def test_older_checkpoints_keep_the_expert_prefix_of_their_algorithm():
             assert not older.store_objects and older.explore  # their buffers hold no objects
     mine = with_preset("cpu", explore=False, expert_init_max=4)
     assert TrainConfig.from_dict(mine.to_dict()) == mine
+
+
+def test_the_dense_head_reaches_the_actor_and_the_loss_and_older_checkpoints_have_none():
+    mine = with_preset("cpu", goal_conditioned=True, dense_radius=0.03, dense_weight=2.0)
+    agent_config = mine.agent_config()
+    assert agent_config.actor.dense_goals and agent_config.loss.dense_radius == 0.03
+    assert agent_config.loss.dense_weight == 2.0 and agent_config.loss.needs_goal_sets
+    older = TrainConfig.from_dict({k: v for k, v in mine.to_dict().items() if k not in ("dense_radius", "dense_weight")})
+    assert older.dense_radius == 0.0 and not older.agent_config().actor.dense_goals

@@ -121,3 +121,13 @@ def test_evaluate_loads_a_checkpoint_and_prints_the_table(runs, tmp_path, capsys
 def test_evaluate_rejects_a_folder_without_checkpoints(tmp_path, capsys):
     assert evaluate.main(["--checkpoint", str(tmp_path)]) == 2
     assert "no checkpoint" in capsys.readouterr().err
+
+
+def test_a_run_that_turns_non_finite_stops_before_saving_it(tmp_path, capsys):
+    # An entropy weight of 1e38 overflows the soft target at the first update (alpha is traced: the same program).
+    run = tmp_path / "diverged"
+    assert train.main(TINY + ["--updates", str(UPDATES_SHORT), "--alpha", "1e38", "--out", str(run)]) == 1
+    err = capsys.readouterr().err
+    assert "error: iteration 2 turned non-finite" in err and "the last checkpoint is none" in err
+    assert not (run / "checkpoints").exists() or checkpoint.latest_step(run) is None
+    assert len(rows(run)) == 1  # the warm-up iteration's row; the non-finite one is not written

@@ -44,8 +44,10 @@ class AgentConfig:
             raise ValueError(f"augment must be one of {', '.join(augment.MODES)}; got {self.augment!r}")
         if self.loss.teacher_forcing and not self.goal_conditioned:
             raise ValueError("teacher forcing needs the goal-conditioned actor")
-        if self.loss.goal_set_margin > 0 and self.augment != "none":
-            raise ValueError("the set-valued goal target does not mirror its grasp sets: use augment none")
+        if self.loss.needs_goal_sets and self.augment != "none":
+            raise ValueError("the set-valued and dense goal targets do not mirror their grasp sets: use augment none")
+        if self.loss.dense_radius > 0 and not self.goal_conditioned:
+            raise ValueError("the dense grasp head feeds the goal-conditioned action head: it needs goal_conditioned")
 
     @property
     def encoder(self) -> pointnet2.PointNetConfig:
@@ -53,7 +55,7 @@ class AgentConfig:
 
     @property
     def actor(self) -> Actor:
-        return Actor(self.encoder, goal_conditioned=self.goal_conditioned)
+        return Actor(self.encoder, goal_conditioned=self.goal_conditioned, dense_goals=self.loss.dense_radius > 0)
 
     @property
     def critic(self) -> Critic:

@@ -27,18 +27,12 @@ import jax.numpy as jnp
 import optax
 
 from gatac_jax.learn import tsallis
-from gatac_jax.learn.networks import ACTION_SCALE, squash
+from gatac_jax.learn.networks import (ACTION_SCALE, CONTROL_POINTS, CONTROL_POINTS_ROTZ, hand_distance,
+                                      pose_control_points, squash)
 from gatac_jax.sim.geometry import euler_sxyz_to_matrix, quat_wxyz_to_matrix
 
 Algorithm = Literal["bc", "ddpg", "tac"]
 
-# GA-DDPG's 6 gripper control points in the hand frame (`ga_ddpg.md` §5.1), metres.
-CONTROL_POINTS = jnp.array(
-    [[0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.053, 0.0, 0.075], [-0.053, 0.0, 0.075], [0.053, 0.0, 0.105],
-     [-0.053, 0.0, 0.105]]
-)
-# The 'rotz' variant for the goal losses: p -> Rz(-pi/2) p, fingers along hand +-y (where Franka's fingers slide).
-CONTROL_POINTS_ROTZ = CONTROL_POINTS @ jnp.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
 
 
 class Hyper(NamedTuple):
@@ -77,6 +71,12 @@ class LossConfig:
     # The goal-conditioned action head reads the row's goal (the expert's grasp) in the BC loss instead of its
     # own prediction (needs `Actor.goal_conditioned`); acting, it reads the prediction. Beyond GA-DDPG.
     teacher_forcing: bool = False
+    # > 0 (m): train the actor's dense grasp head (`Actor.dense_goals`, beyond GA-DDPG): each SA1 centre's target
+    # is, of the object's grasps whose contact point lies within this distance of the centre, the one nearest the
+    # hand, and its score says whether there is one (`dense_grasp_loss`). The target needs no expert, so it
+    # trains on every row. Needs the batch's `goal_set_points`.
+    dense_radius: float = 0.0
+    dense_weight: float = 1.0  # weight of the dense loss in the actor's loss
 
     def __post_init__(self):
         if self.algo not in ("bc", "ddpg", "tac"):
@@ -85,6 +85,13 @@ class LossConfig:
             raise ValueError(f"aux_weight must be >= 0, got {self.aux_weight}")
         if self.goal_set_margin < 0:
             raise ValueError(f"goal_set_margin must be >= 0, got {self.goal_set_margin}")
+        if self.dense_radius < 0 or self.dense_weight < 0:
+            raise ValueError("dense_radius and dense_weight must be >= 0")
+
+    @property
+    def needs_goal_sets(self) -> bool:
+        """Whether the batches must carry the grasps of each row's object (`with_goal_sets`)."""
+        return self.goal_set_margin > 0 or self.dense_radius > 0
 
 
 def masked_mean(x: jax.Array, mask: jax.Array) -> jax.Array:
@@ -100,8 +107,7 @@ def action_control_points(action: jax.Array) -> jax.Array:
 
 def goal_control_points(goal: jax.Array) -> jax.Array:
     """(B, 7) [quat wxyz, t] -> (B, 6, 3) rotz control points moved by that pose."""
-    rot = quat_wxyz_to_matrix(goal[:, :4])
-    return jnp.einsum("bij,pj->bpi", rot, CONTROL_POINTS_ROTZ) + goal[:, None, 4:]
+    return pose_control_points(goal)
 
 
 def point_matching(points_a: jax.Array, points_b: jax.Array, mask: jax.Array) -> jax.Array:
@@ -172,6 +178,29 @@ def goal_aux_loss(goal_pred: jax.Array, batch: dict[str, jax.Array], config: "Lo
         return goal_set_loss(goal_pred, batch["goal"], batch["goal_set_points"], batch["goal_set_valid"], mask,
                              config.goal_set_margin)
     return goal_loss(goal_pred, batch["goal"], mask, config.aux_symmetric)
+
+
+# The dense score's binary cross-entropy (~0.1-0.7) enters the dense loss at this weight, so that the point
+# matching (~0.01-0.05 m) still leads it.
+DENSE_SCORE_WEIGHT = 0.05
+
+
+def dense_grasp_loss(grasps: jax.Array, logits: jax.Array, centre_xyz: jax.Array, centre_valid: jax.Array,
+                     set_points: jax.Array, set_valid: jax.Array, radius: float) -> tuple[jax.Array, jax.Array]:
+    """The dense grasp head's losses (`LossConfig.dense_radius`): per valid centre (centre_xyz (B, M, 3), valid
+    (B, M)), the target is the grasp nearest the hand among the object's valid grasps (set_points (B, G, 6, 3),
+    set_valid (B, G)) whose contact point (the mean of the 4 finger points) is within `radius` m of the centre.
+    Returns (the point matching of the predicted grasps (B, M, 7) to their targets, mean over the centres that
+    have one; the score logits' (B, M) binary cross-entropy for "has one", mean over the valid centres)."""
+    contact = jnp.mean(set_points[:, :, 2:, :], axis=2)  # (B, G, 3)
+    gap = jnp.linalg.norm(centre_xyz[:, :, None, :] - contact[:, None, :, :], axis=-1)  # (B, M, G)
+    near = set_valid[:, None, :] & (gap < radius)
+    cost = jnp.where(near, hand_distance(set_points)[:, None, :], jnp.inf)
+    target = jnp.take_along_axis(set_points, jnp.argmin(cost, axis=-1)[:, :, None, None], axis=1)  # (B, M, 6, 3)
+    has = centre_valid & jnp.any(near, axis=-1)
+    match = masked_mean(_pm_rows(pose_control_points(grasps), target), has)
+    score = masked_mean(optax.sigmoid_binary_cross_entropy(logits, has.astype(logits.dtype)), centre_valid)
+    return match, score
 
 
 def goal_mask(batch: dict[str, jax.Array], config: LossConfig) -> jax.Array:
@@ -247,7 +276,14 @@ def actor_loss(actor_params, critic_params, batch, key, hyper: Hyper, apply_rl: 
     # Teacher forcing: the action head reads the expert's goal for BC; the RL term (not bc's) needs the mean of the
     # acting policy, which reads the prediction, so it costs a second forward pass there.
     forced = batch["goal"] if config.teacher_forcing else None
-    out = actor_apply(actor_params, *obs, groups=groups, goal_in=forced if config.algo == "bc" else None)
+    goal_in = forced if config.algo == "bc" else None
+    if config.dense_radius > 0:
+        out, sown = actor_apply(actor_params, *obs, groups=groups, goal_in=goal_in, mutable=["intermediates"])
+        dense_match, dense_score = dense_grasp_loss(*sown["intermediates"]["dense_grasps"][0],
+                                                    batch["goal_set_points"], batch["goal_set_valid"],
+                                                    config.dense_radius)
+    else:
+        out = actor_apply(actor_params, *obs, groups=groups, goal_in=goal_in)
     mean, log_std, goal_pred = out
     bc_mean = mean
     if forced is not None and config.algo != "bc":
@@ -257,6 +293,9 @@ def actor_loss(actor_params, critic_params, batch, key, hyper: Hyper, apply_rl: 
     aux = goal_aux_loss(goal_pred, batch, config)
     metrics = {"bc": bc, "actor_aux": aux, "log_std": jnp.mean(log_std)}
     aux = config.aux_weight * aux
+    if config.dense_radius > 0:
+        metrics.update(dense_match=dense_match, dense_score=dense_score)
+        aux = aux + config.dense_weight * (dense_match + DENSE_SCORE_WEIGHT * dense_score)
     if config.algo == "bc":
         return bc + aux, metrics
 

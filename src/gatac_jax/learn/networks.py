@@ -13,7 +13,7 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
-from gatac_jax.learn.pointnet2 import CLOUD_SCALE, Groups, PointNet2, PointNetConfig, cloud_centroid
+from gatac_jax.learn.pointnet2 import CLOUD_SCALE, Centres, Groups, PointNet2, PointNetConfig, cloud_centroid
 from gatac_jax.sim.geometry import quat_wxyz_to_matrix
 
 ACTION_DIM = 6
@@ -22,6 +22,17 @@ ACTION_SCALE = (0.06, 0.06, 0.06, math.pi / 6, math.pi / 6, math.pi / 6)  # m, r
 LOG_STD_MIN, LOG_STD_MAX = -20.0, 2.0  # TAC's range, reached through a tanh
 
 TIME_SCALE = 30.0  # steps: the remaining-steps input of the goal-conditioned action head is divided by this
+
+# GA-DDPG's 6 gripper control points in the hand frame (`ga_ddpg.md` §5.1), metres.
+CONTROL_POINTS = jnp.array(
+    [[0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.053, 0.0, 0.075], [-0.053, 0.0, 0.075], [0.053, 0.0, 0.105],
+     [-0.053, 0.0, 0.105]]
+)
+# The 'rotz' variant for the goal losses: p -> Rz(-pi/2) p, fingers along hand +-y (where Franka's fingers slide).
+CONTROL_POINTS_ROTZ = CONTROL_POINTS @ jnp.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+# A grasp's contact point: between the fingertips, the mean of the 4 finger control points (m along the approach).
+GRASP_DEPTH = 0.09
+DENSE_OFFSET_SCALE = 0.05  # m: a dense head's raw offset output of 1 moves its contact point this far from its centre
 
 _xavier = nn.initializers.xavier_uniform()  # GA-DDPG and TAC initialise their Linear layers this way
 
@@ -39,6 +50,28 @@ def goal_output(raw: jax.Array, encoder: PointNetConfig, xyz: jax.Array, valid: 
     if encoder.normalise:
         raw = raw.at[..., 4:].add(cloud_centroid(xyz, valid))
     return normalise_goal(raw)
+
+
+def pose_control_points(pose: jax.Array) -> jax.Array:
+    """Hand poses (..., 7) [quat wxyz, t] -> their rotz control points (..., 6, 3) m."""
+    rot = quat_wxyz_to_matrix(pose[..., :4])
+    return jnp.einsum("...ij,pj->...pi", rot, CONTROL_POINTS_ROTZ) + pose[..., None, 4:]
+
+
+def hand_distance(points: jax.Array) -> jax.Array:
+    """GA-DDPG's hand-point distance (mean L1 over the 6 control points, m) from the hand, the frame's origin, to
+    grasps given by their rotz control points (..., 6, 3) -> (...)."""
+    return jnp.mean(jnp.sum(jnp.abs(points - CONTROL_POINTS_ROTZ), axis=-1), axis=-1)
+
+
+def select_dense_grasp(grasps: jax.Array, logits: jax.Array, valid: jax.Array, fallback: jax.Array) -> jax.Array:
+    """The dense head's goal: of the grasps (B, M, 7) whose centre is valid (B, M) and whose score logit (B, M) is
+    positive, the one nearest the hand (hand-point distance), as the expert chooses; `fallback` (B, 7) where
+    there is none. -> (B, 7)."""
+    ok = valid & (logits > 0.0)
+    dist = jnp.where(ok, hand_distance(pose_control_points(grasps)), jnp.inf)
+    best = jnp.take_along_axis(grasps, jnp.argmin(dist, axis=1)[:, None, None], axis=1)[:, 0]
+    return jnp.where(jnp.any(ok, axis=1)[:, None], best, fallback)
 
 
 def normalise_goal(raw: jax.Array) -> jax.Array:
@@ -59,20 +92,40 @@ class Actor(nn.Module):
     the goal head is trained by the goal-aux loss alone and keeps its meaning. `goal_in` (B, 7), when given,
     replaces the prediction as that input (teacher forcing: the BC loss feeds the expert's own goal); without
     `goal_conditioned` it is ignored.
+
+    `dense_goals` (a change beyond GA-DDPG, after Contact-GraspNet's per-point grasps): each SA1 centre of the
+    encoder also predicts a grasp near it (its contact point offset from the centre, and a rotation) and a score
+    logit (is any grasp of the object near this centre); the goal-conditioned action head then reads the scored
+    grasp nearest the hand (`select_dense_grasp`) instead of the global goal head's. A local target is what a
+    small encoder can learn: the global head's goal stays ~5 cm from the expert's (docs/results.md). The
+    per-centre outputs are sown as intermediates "dense_grasps": (grasps (B, M1, 7), logits (B, M1), centre xyz
+    (B, M1, 3), centre valid (B, M1)) for the dense loss (`losses.dense_grasp_loss`).
     """
 
     encoder: PointNetConfig
     hidden: tuple[int, ...] = (256, 256)
     goal_conditioned: bool = False
+    dense_goals: bool = False
+    dense_hidden: tuple[int, ...] = (128, 128)
 
     @nn.compact
     def __call__(self, xyz, valid, remaining, groups: Groups | None = None, goal_in: jax.Array | None = None):
-        feat = PointNet2(self.encoder, name="encoder")(xyz, jnp.zeros(xyz.shape[:-1] + (0,)), valid, groups)
+        encoder = PointNet2(self.encoder, name="encoder")
+        no_features = jnp.zeros(xyz.shape[:-1] + (0,))
+        if self.dense_goals:
+            feat, centres = encoder(xyz, no_features, valid, groups, centres=True)
+        else:
+            feat = encoder(xyz, no_features, valid, groups)
         h = _mlp(jnp.concatenate([feat, remaining[:, None]], axis=-1), self.hidden, "trunk")
         goal = goal_output(nn.Dense(GOAL_DIM, kernel_init=_xavier, name="goal")(h), self.encoder, xyz, valid)
         action_in = h
         if self.goal_conditioned:
-            g = jax.lax.stop_gradient(goal if goal_in is None else goal_in)
+            chosen = goal
+            if self.dense_goals:
+                grasps, logits = self._dense(feat, centres)
+                self.sow("intermediates", "dense_grasps", (grasps, logits, centres.xyz, centres.valid))
+                chosen = select_dense_grasp(grasps, logits, centres.valid, goal)
+            g = jax.lax.stop_gradient(chosen if goal_in is None else goal_in)
             rot = quat_wxyz_to_matrix(g[:, :4]).reshape(g.shape[0], 9)
             g_in = jnp.concatenate([rot, g[:, 4:] / CLOUD_SCALE, remaining[:, None] / TIME_SCALE], axis=-1)
             action_in = jnp.concatenate([h, _mlp(g_in, self.hidden, "goal_cond")], axis=-1)
@@ -80,6 +133,21 @@ class Actor(nn.Module):
         t = jnp.tanh(nn.Dense(ACTION_DIM, kernel_init=_xavier, name="log_std")(h))
         log_std = LOG_STD_MIN + 0.5 * (LOG_STD_MAX - LOG_STD_MIN) * (t + 1.0)
         return mean, log_std, goal
+
+    def _dense(self, feat: jax.Array, centres: Centres) -> tuple[jax.Array, jax.Array]:
+        """Per SA1 centre: a grasp (B, M1, 7) [quat, t] in the hand frame and a score logit (B, M1), from the
+        centre's local feature, its position and the cloud's global feature `feat` (B, F)."""
+        b, m, _ = centres.xyz.shape
+        x = jnp.concatenate([centres.features, centres.xyz / CLOUD_SCALE,
+                             jnp.broadcast_to(feat[:, None, :], (b, m, feat.shape[-1]))], axis=-1)
+        raw = nn.Dense(8, kernel_init=_xavier, name="dense_out")(_mlp(x, self.dense_hidden, "dense"))
+        # About the hand's own rotation: an empty cloud's centres give raw = 0 exactly (zero features, zero
+        # biases at init), and a norm's gradient at 0 is NaN, which the masked loss's zero weight keeps (0 * NaN).
+        quat = raw[..., :4] + jnp.array([1.0, 0.0, 0.0, 0.0])
+        quat = quat / jnp.sqrt(jnp.sum(quat**2, axis=-1, keepdims=True) + 1e-12)
+        approach = quat_wxyz_to_matrix(quat.reshape(-1, 4))[:, :, 2].reshape(b, m, 3)  # the grasp's z axis
+        contact = centres.xyz + DENSE_OFFSET_SCALE * raw[..., 4:7]
+        return jnp.concatenate([quat, contact - GRASP_DEPTH * approach], axis=-1), raw[..., 7]
 
 
 class Critic(nn.Module):

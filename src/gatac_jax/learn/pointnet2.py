@@ -198,6 +198,15 @@ def group_indices(config: PointNetConfig, xyz: jax.Array, valid: jax.Array) -> G
     return jax.lax.stop_gradient(jax.vmap(one)(xyz, valid))
 
 
+class Centres(NamedTuple):
+    """SA1's centres of a batch of B clouds, for heads that predict per centre (`PointNet2(..., centres=True)`):
+    xyz (B, M1, 3) hand frame m, features (B, M1, C1) the pooled local features of each ball, valid (B, M1)."""
+
+    xyz: jax.Array
+    features: jax.Array
+    valid: jax.Array
+
+
 def _take(values: jax.Array, idx: jax.Array) -> jax.Array:
     """Per-cloud gather: values (B, N, ...) at idx (B, ...) -> (B, ..., ...)."""
     return jax.vmap(lambda v, i: v[i])(values, idx)
@@ -209,13 +218,15 @@ class PointNet2(nn.Module):
     `groups` (from `group_indices` on the same xyz and valid) skips recomputing the grouping. `shared` (B, S) are
     features common to every point of a cloud (the critic's action): the result equals passing them broadcast as
     per-point features, but they are appended after the grouping gather, so no gradient is scattered back through
-    a (B, N, S) copy (on a CPU that scatter made a large part of the backward pass).
+    a (B, N, S) copy (on a CPU that scatter made a large part of the backward pass). With `centres` it returns
+    (feature (B, feature_size), `Centres`): SA1's centres with their local features.
     """
 
     config: PointNetConfig
 
     @nn.compact
-    def __call__(self, xyz, features, valid, groups: Groups | None = None, shared: jax.Array | None = None):
+    def __call__(self, xyz, features, valid, groups: Groups | None = None, shared: jax.Array | None = None,
+                 centres: bool = False):
         cfg = self.config
         g = group_indices(cfg, xyz, valid) if groups is None else groups
         # The grouping above is in metres; `normalise` rescales only the features (an isometry and a scale, so
@@ -248,4 +259,6 @@ class PointNet2(nn.Module):
             h = jnp.concatenate([h, centroid / CLOUD_SCALE], axis=-1)
         for i, w in enumerate(cfg.fc_widths):
             h = nn.relu(nn.LayerNorm(name=f"fc{i}_norm")(nn.Dense(w, name=f"fc{i}")(h)))
+        if centres:
+            return h, Centres(_take(xyz, g.centres1), f1, v1)
         return h

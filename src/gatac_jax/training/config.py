@@ -51,7 +51,7 @@ FIELDS_ADDED_LATER: dict[str, Any] = {"trigger_z": [0.06, 0.11], "normalise": Fa
                                        "aux_symmetric": False, "goal_conditioned": False,
                                        "expert_follow_margin": 0.0, "policy_goals": "expert",
                                        "explore": True, "goal_set_margin": 0.0, "teacher_forcing": False,
-                                       "store_objects": False}
+                                       "store_objects": False, "dense_radius": 0.0, "dense_weight": 1.0}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -84,6 +84,10 @@ class TrainConfig:
     # into an action.
     goal_set_margin: float = 0.0
     teacher_forcing: bool = False
+    # A dense grasp head (`LossConfig.dense_radius`, m; 0: off) whose grasp nearest the hand feeds the
+    # goal-conditioned action head, and the weight of its loss; beyond GA-DDPG.
+    dense_radius: float = 0.0
+    dense_weight: float = 1.0
     seed: int = 0
     preset: str = "cpu"  # encoder size (learn/pointnet2.py) and the defaults in PRESET_DEFAULTS
     objects: str = "train"  # train (procedural shapes), ycb, or a mesh file / folder
@@ -173,6 +177,11 @@ class TrainConfig:
         need(self.goal_set_margin == 0 or not self.aux_symmetric, "goal-set-margin replaces --aux-symmetric "
              "(the grasp sets hold both half turns)")
         need(self.goal_set_margin == 0 or self.store_objects, "goal-set-margin needs rows that store their object")
+        need(self.dense_radius >= 0 and self.dense_weight >= 0, "dense-radius and dense-weight must be >= 0")
+        need(self.dense_radius == 0 or self.goal_conditioned,
+             "dense-radius needs --goal-conditioned (the action head reads the dense grasp)")
+        need(self.dense_radius == 0 or self.augment == "none", "dense-radius needs --augment none")
+        need(self.dense_radius == 0 or self.store_objects, "dense-radius needs rows that store their object")
         need(not self.teacher_forcing or self.policy_goals == "expert",
              "teacher-forcing needs --policy-goals expert (the goal its action labels point at)")
         parse_camera(self.camera)  # raises ValueError on a bad value
@@ -204,7 +213,9 @@ class TrainConfig:
                                                                aux_symmetric=self.aux_symmetric,
                                                                aux_on_policy_rows=self.policy_goals == "nearest",
                                                                goal_set_margin=self.goal_set_margin,
-                                                               teacher_forcing=self.teacher_forcing),
+                                                               teacher_forcing=self.teacher_forcing,
+                                                               dense_radius=self.dense_radius,
+                                                               dense_weight=self.dense_weight),
                            encoder_lr=self.encoder_lr, head_lr=self.head_lr, normalise=self.normalise,
                            augment=self.augment, goal_conditioned=self.goal_conditioned)
 

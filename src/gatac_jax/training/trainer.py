@@ -170,7 +170,7 @@ class Trainer:
             def one(train_state, key):
                 k_sample, k_update = jax.random.split(key)
                 batch = replay.sample_mixture(expert_buffer, online_buffer, k_sample, cfg.batch_size)
-                if cfg.goal_set_margin > 0:
+                if self.agent_config.loss.needs_goal_sets:
                     batch = losses.with_goal_sets(batch, self.grasp_points, self.grasp_valid)
                 return agent.update(self.agent_config, train_state, batch, k_update, hyper)
 
