@@ -26,6 +26,9 @@ and reports the BC point-matching loss (m, mean L1 over the 6 control points, as
             all grasps): how often the choice is the nearest grasp by hand-point distance (else an IK or rotation
             tier overruled it), and how much further the nearest clearly different grasp (> 5 cm from the nearest)
             is: a near-tie the cloud cannot show is a target a regression can only average.
+  nearest   how often the expert's goal label is the object's grasp nearest the hand, by step, and what MLPs
+            from the K grasps nearest the hand (K = 1, 8; privileged: from the rows' object poses) predict of the
+            expert's goal and action (a run whose rows store their objects).
   trainer   the trainer's own update (`agent.update` on half-expert / half-online batches, --algo) from scratch on
             both final buffers, with the run's config, then the same closed-loop success. --expert-batch draws the
             batches from the expert buffer alone (the offline study's data, through the trainer's losses).
@@ -41,6 +44,7 @@ Usage (docs/results.md lists what each gave):
   python experiments/bc_diagnostics.py privileged RUN --updates 4000
   python experiments/bc_diagnostics.py goal_error RUN
   python experiments/bc_diagnostics.py choice RUN
+  python experiments/bc_diagnostics.py nearest RUN
 """
 
 from __future__ import annotations
@@ -536,6 +540,80 @@ def study_choice(args) -> None:
           f"(gap quartiles {' / '.join(f'{q:.3f}' for q in np.percentile(gap, [25, 50, 75]))} m)")
 
 
+def study_nearest(args) -> None:
+    """How far the expert's goal label is a function of the visited state, on the run's expert rows (they store
+    their object's pose): per step, how often the label is the object's grasp nearest the hand; then 256x256
+    MLPs from the K grasps nearest the hand (their poses in the hand frame, nearest first) and the remaining
+    steps to the expert's goal and action, for K = 1 and 8."""
+    import flax.linen as nn
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from gatac_jax.learn import losses
+    from gatac_jax.learn.networks import hand_distance, normalise_goal, squash
+    from gatac_jax.objects import library
+    from gatac_jax.sim.geometry import quat_wxyz_to_matrix
+
+    config, carry = load_run(args.run)
+    rows, n, split = expert_rows(carry)
+    if "object_pose" not in rows:
+        raise SystemExit("error: this study needs a run whose rows store object_id and object_pose")
+    lib = library.load(config.objects, config.scale, count=config.object_count)
+    poses = jnp.asarray(lib.grasp_poses, jnp.float32)
+    grasp_points, grasp_valid = losses.grasp_control_points(poses), jnp.asarray(lib.grasp_valid)
+    k_max = 8
+    steps, label_gap, nearest_k = [], [], []
+    for lo in range(0, n, 1024):
+        b = {k: v[lo:lo + 1024] for k, v in rows.items()}
+        sets = losses.goal_set_points(grasp_points, b["object_id"], b["object_pose"])  # (B, G, 6, 3)
+        dist = jnp.where(grasp_valid[b["object_id"]], hand_distance(sets), jnp.inf)
+        order = jnp.argsort(dist, axis=1)
+        nearest = jnp.take_along_axis(sets, order[:, :1, None, None], axis=1)[:, 0]
+        label = losses.goal_control_points(b["goal"])
+        label_gap.append(jnp.minimum(losses._pm_rows(label, nearest),
+                                     losses._pm_rows(label[:, losses.FLIPPED_POINTS], nearest)))
+        steps.append(config.horizon - b["remaining"])
+        rot = quat_wxyz_to_matrix(b["object_pose"][:, :4])
+        chosen = jnp.take_along_axis(poses[b["object_id"]], order[:, :k_max, None, None], axis=1)  # object frame
+        grasp_rot = jnp.einsum("bij,bkjl->bkil", rot, chosen[..., :3, :3])
+        grasp_pos = jnp.einsum("bij,bkj->bki", rot, chosen[..., :3, 3]) + b["object_pose"][:, None, 4:]
+        nearest_k.append(jnp.concatenate([grasp_rot.reshape(*grasp_rot.shape[:2], 9), grasp_pos / 0.1], axis=-1))
+    steps, label_gap = np.concatenate(steps), np.concatenate(label_gap)
+    nearest_k = jnp.concatenate(nearest_k)
+    print(f"{n} expert rows (successful episodes); the label's point matching to the grasp nearest the hand:")
+    print("steps  rows  median  label is the nearest (< 5 mm)  within 2 cm")
+    for s in range(0, config.horizon, 3):
+        at = (steps >= s) & (steps < s + 3)
+        if at.sum() >= 20:
+            print(f"{s:2d}-{s + 2:<2d} {at.sum():5d}  {np.median(label_gap[at]):.3f} m  {np.mean(label_gap[at] < 0.005):.2f}"
+                  f"                           {np.mean(label_gap[at] < 0.02):.2f}")
+
+    class Mlp(nn.Module):
+        out: int
+
+        @nn.compact
+        def __call__(self, x):
+            for width in (256, 256):
+                x = nn.relu(nn.Dense(width)(x))
+            return nn.Dense(self.out)(x)
+
+    remaining = rows["remaining"][:, None] / config.horizon
+    for k in (1, k_max):
+        x = jnp.concatenate([nearest_k[:, :k].reshape(n, -1), remaining], axis=1)
+        for target in ("goal", "action"):
+            net = Mlp(7 if target == "goal" else 6)
+
+            def loss(params, idx, net=net, target=target, x=x):
+                out, sub = net.apply(params, x[idx]), {f: v[idx] for f, v in rows.items()}
+                return goal_loss(normalise_goal(out), sub) if target == "goal" else bc_loss(squash(out), sub)
+
+            params = fit_adam(loss, net.init(jax.random.PRNGKey(0), x[:1]), split, args.updates)
+            print(f"MLP on the {k} grasp(s) nearest the hand + remaining -> {target}: training "
+                  f"{float(loss(params, jnp.arange(split))):.4f} m, held-out {float(loss(params, jnp.arange(split, n))):.4f} m",
+                  flush=True)
+
+
 def study_trainer(args) -> None:
     import jax
     import jax.numpy as jnp
@@ -571,7 +649,7 @@ def study_trainer(args) -> None:
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("study", choices=("features", "offline", "trainer", "failures", "privileged", "goal_error",
-                                     "choice"))
+                                     "choice", "nearest"))
     p.add_argument("run", help="a run folder with a checkpoint (python -m gatac_jax.train --out RUN)")
     p.add_argument("--updates", type=int, default=None, help="updates (features, privileged: 4000 MLP steps; else 3000)")
     p.add_argument("--eval-at", default=None, help="comma-separated update counts to report (default: every 1000)")
@@ -590,7 +668,7 @@ def main() -> None:
     p.add_argument("--train-fraction", type=float, default=1.0,
                    help="offline: train on this fraction of the training rows (the earliest), in (0, 1]")
     args = p.parse_args()
-    args.updates = args.updates or (4000 if args.study in ("features", "privileged") else 3000)
+    args.updates = args.updates or (4000 if args.study in ("features", "privileged", "nearest") else 3000)
     if args.study in ("offline", "trainer") and args.updates < CHUNK:
         p.error(f"--updates must be >= {CHUNK}")
     if not 0.0 < args.train_fraction <= 1.0:
@@ -600,7 +678,7 @@ def main() -> None:
     enable_compilation_cache()
     {"features": study_features, "offline": study_offline, "trainer": study_trainer,
      "failures": study_failures, "privileged": study_privileged, "goal_error": study_goal_error,
-     "choice": study_choice}[args.study](args)
+     "choice": study_choice, "nearest": study_nearest}[args.study](args)
 
 
 if __name__ == "__main__":
