@@ -134,7 +134,8 @@ def parse_args(argv: list[str]) -> tuple[argparse.Namespace, TrainConfig]:
             aux_weight=args.aux_weight, normalise=args.normalise, augment=args.augment,
             aux_symmetric=args.aux_symmetric, goal_conditioned=args.goal_conditioned,
             goal_set_margin=args.goal_set_margin, teacher_forcing=args.teacher_forcing,
-            dense_radius=args.dense_radius, dense_weight=args.dense_weight, encoder_lr=args.encoder_lr, head_lr=args.head_lr,
+            dense_radius=args.dense_radius, dense_weight=args.dense_weight,
+            encoder_lr=args.encoder_lr, head_lr=args.head_lr,
             num_envs=args.num_envs, updates=args.updates, batch_size=args.batch_size,
             updates_per_episode=args.updates_per_episode, replay_capacity=args.replay_capacity,
             store_groups=args.store_groups, expert_ratio=args.expert_ratio,
@@ -282,7 +283,6 @@ def _train(args, config: TrainConfig, run_dir: Path, start_progress: dict) -> in
                 print(f"error: iteration {it + 1} turned non-finite ({', '.join(bad[:4])}); nothing of it was "
                       f"saved; the last checkpoint is {last if last is not None else 'none'}", file=sys.stderr)
                 return 1
-
             if profiling and it == start + 3:
                 jax.profiler.stop_trace()
                 profiling = False

@@ -164,8 +164,7 @@ def goal_set_loss(goal_pred: jax.Array, goal: jax.Array, set_points: jax.Array, 
     (`set_valid` (B, G)) whose hand-point distance from the hand (the frame's origin) is at most `margin` more
     than the stored goal's; mean over the masked rows."""
     pred, target = goal_control_points(goal_pred), goal_control_points(goal)
-    hand = CONTROL_POINTS_ROTZ
-    near = set_valid & (_pm_rows(hand, set_points) <= _pm_rows(hand, target)[:, None] + margin)
+    near = set_valid & (hand_distance(set_points) <= hand_distance(target)[:, None] + margin)
     to_set = jnp.where(near, _pm_rows(pred[:, None], set_points), jnp.inf)
     per_row = jnp.minimum(_pm_rows(pred, target), jnp.min(to_set, axis=1))
     return masked_mean(per_row, mask)
