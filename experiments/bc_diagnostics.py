@@ -29,6 +29,9 @@ and reports the BC point-matching loss (m, mean L1 over the 6 control points, as
   nearest   how often the expert's goal label is the object's grasp nearest the hand, by step, and what MLPs
             from the K grasps nearest the hand (K = 1, 8; privileged: from the rows' object poses) predict of the
             expert's goal and action (a run whose rows store their objects).
+  dense     the dense grasp head alone (its loss only), trained from scratch on the expert rows of a run that
+            stores its objects: held-out per-centre point matching beside trivial heads, for other encoders
+            (--set normalise=true, --sa1) and denser grasp sets (--max-grasps).
   trainer   the trainer's own update (`agent.update` on half-expert / half-online batches, --algo) from scratch on
             both final buffers, with the run's config, then the same closed-loop success. --expert-batch draws the
             batches from the expert buffer alone (the offline study's data, through the trainer's losses).
@@ -45,6 +48,7 @@ Usage (docs/results.md lists what each gave):
   python experiments/bc_diagnostics.py goal_error RUN
   python experiments/bc_diagnostics.py choice RUN
   python experiments/bc_diagnostics.py nearest RUN
+  python experiments/bc_diagnostics.py dense RUN --updates 2000 --set normalise=true --max-grasps 256
 """
 
 from __future__ import annotations
@@ -432,7 +436,8 @@ def study_goal_error(args) -> None:
     """The actor's goal-head error per episode step on the held-out YCB proxies (10 episodes each): with the
     expert acting, against the grasp it pursues (its goal label); with the run's deterministic policy acting,
     against the nearest grasp of the object's set. Point matching on the rotz control points (m), the nearer of a
-    grasp and its half-turned twin (both are in every set)."""
+    grasp and its half-turned twin (both are in every set). An actor with a dense grasp head also gets the error
+    of the grasp its action head reads (`select_dense_grasp`)."""
     import jax
     import jax.numpy as jnp
     import numpy as np
@@ -440,6 +445,7 @@ def study_goal_error(args) -> None:
     from gatac_jax.env.grasp import POLICY
     from gatac_jax.expert.policy import Expert
     from gatac_jax.learn import losses
+    from gatac_jax.learn.networks import select_dense_grasp
     from gatac_jax.sim import control
     from gatac_jax.training.trainer import make_act
 
@@ -471,26 +477,35 @@ def study_goal_error(args) -> None:
         def body(state, key):
             acting = (state.info["phase"] == POLICY) & ~state.done
             obs = state.obs
-            pred = actor.apply(params, obs["points"], obs["valid"], obs["remaining_steps"])[2]
+            inputs = (params, obs["points"], obs["valid"], obs["remaining_steps"])
+            if actor.dense_goals:
+                (_, _, pred), sown = actor.apply(*inputs, mutable=["intermediates"])
+                grasps, logits, _, centre_valid = sown["intermediates"]["dense_grasps"][0]
+                preds = jnp.stack([pred, select_dense_grasp(grasps, logits, centre_valid, pred)])
+            else:
+                preds = actor.apply(*inputs)[2][None]
             if expert_acts:
                 action, goal, at_grasp = jax.vmap(expert.act)(state, grasp_ids)
-                err = error_to(pred, goal[:, None], jnp.ones((goal.shape[0], 1), bool))
+                goals, valid = goal[:, None], jnp.ones((goal.shape[0], 1), bool)
                 state = jax.vmap(env.step)(state, action, at_grasp, jnp.zeros_like(at_grasp))
             else:
-                err = error_to(pred, jax.vmap(all_goals)(state), expert.grasp_valid[state.info["object_id"]])
+                goals, valid = jax.vmap(all_goals)(state), expert.grasp_valid[state.info["object_id"]]
                 state = jax.vmap(env.step)(state, act(obs, key))
-            return state, (err, acting)
+            return state, (jax.vmap(lambda p: error_to(p, goals, valid))(preds), acting)
 
         _, (err, acting) = jax.lax.scan(body, state, jax.random.split(keys[0], env.config.horizon))
-        return err, acting
+        return err, acting  # (T, heads, B), (T, B)
 
     k, per_object = env.num_objects, 10
     ids = jnp.asarray(np.arange(k * per_object) % k, jnp.int32)
     keys = jax.random.split(jax.random.PRNGKey(1000), ids.size)
+    heads = ("goal head", "dense head's chosen grasp")
     for name, expert_acts in (("expert acting, vs its goal", True), ("policy acting, vs the nearest grasp", False)):
         err, acting = (np.asarray(x) for x in episodes(keys, ids, expert_acts))
-        cells = [f"{t}:{np.median(err[t][acting[t]]):.3f}" for t in range(0, env.config.horizon, 3) if acting[t].any()]
-        print(f"goal error by step ({name}; median m, {int(acting[0].sum())} episodes): {' '.join(cells)}")
+        for h in range(err.shape[1]):
+            cells = [f"{t}:{np.median(err[t, h][acting[t]]):.3f}" for t in range(0, env.config.horizon, 3)
+                     if acting[t].any()]
+            print(f"{heads[h]} error by step ({name}; median m, {int(acting[0].sum())} episodes): {' '.join(cells)}")
 
 
 def study_choice(args) -> None:
@@ -614,6 +629,101 @@ def study_nearest(args) -> None:
                   flush=True)
 
 
+def study_dense(args) -> None:
+    """The dense grasp head alone: the run's actor network with a dense head (R = --set dense_radius, default
+    0.03 m; the encoder's SA1 overridden by --sa1), trained from scratch on the dense loss only over the expert
+    rows (Adam, 3x GA-DDPG's encoder rate, batch 128), against grasp sets of at most --max-grasps grasps.
+    Reports the held-out per-centre point matching to the targets and the score's cross-entropy, beside what
+    trivial heads get on the same centres and targets (the hand's own rotation with the contact at the centre,
+    or with the true contact; the true rotation with the contact at the centre), and the head's error split into
+    rotation (its rotation moved to the true contact) and position (the true rotation at its contact)."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+    import optax
+
+    from gatac_jax.learn import losses, pointnet2
+    from gatac_jax.learn.networks import CONTROL_POINTS_ROTZ, Actor, pose_control_points
+    from gatac_jax.objects import library
+
+    run_config, carry = load_run(args.run)
+    config = with_overrides(run_config, args.set)
+    radius = config.dense_radius or 0.03
+    rows, n, split = expert_rows(carry)
+    if "object_pose" not in rows:
+        raise SystemExit("error: this study needs a run whose rows store object_id and object_pose")
+    rows = {k: v for k, v in rows.items() if not k.startswith("next_")}
+    base = library.load(config.objects, config.scale, count=config.object_count)
+    lib = library.load(config.objects, config.scale, count=config.object_count, max_grasps=args.max_grasps)
+    # The rows' object ids index the run's library, which keeps the objects with a grasp in the default sets.
+    index = {name: i for i, name in enumerate(lib.names)}
+    if any(name not in index for name in base.names):
+        raise SystemExit("error: an object of the run's library has no grasp in the --max-grasps sets")
+    ids = np.array([index[name] for name in base.names])
+    grasp_points = losses.grasp_control_points(jnp.asarray(lib.grasp_poses[ids], jnp.float32))
+    grasp_valid = jnp.asarray(lib.grasp_valid[ids])
+    encoder = config.agent_config().encoder
+    if args.sa1:
+        centres, radius_sa1, samples, widths = args.sa1.split(",")
+        encoder = dataclasses.replace(encoder, sa1=pointnet2.SetAbstraction(
+            int(centres), float(radius_sa1), int(samples), tuple(int(w) for w in widths.split("-"))))
+    actor = Actor(encoder, goal_conditioned=True, dense_goals=True)
+    params = actor.init(jax.random.PRNGKey(0), rows["points"][:1], rows["valid"][:1], rows["remaining"][:1])
+    opt = optax.adam(3e-3)
+
+    def metrics(params, batch):
+        """(loss, (per-centre match, score BCE, the trivial heads' and the split matches (5,), the share of
+        centres with a target)) on `batch`."""
+        batch = losses.with_goal_sets(batch, grasp_points, grasp_valid)
+        groups = pointnet2.group_indices(encoder, batch["points"], batch["valid"])
+        _, sown = actor.apply(params, batch["points"], batch["valid"], batch["remaining"], groups=groups,
+                              mutable=["intermediates"])
+        grasps, logits, centre_xyz, centre_valid = sown["intermediates"]["dense_grasps"][0]
+        sets, valid = batch["goal_set_points"], batch["goal_set_valid"]
+        match, score = losses.dense_grasp_loss(grasps, logits, centre_xyz, centre_valid, sets, valid, radius)
+        target, has = losses.dense_targets(centre_xyz, centre_valid, sets, valid, radius)  # the loss's targets
+        target_contact = jnp.mean(target[:, :, 2:], axis=2, keepdims=True)
+        hand = CONTROL_POINTS_ROTZ - jnp.mean(CONTROL_POINTS_ROTZ[2:], axis=0)  # the hand's rotation, contact at 0
+        predicted = pose_control_points(grasps)  # (B, M, 6, 3)
+        predicted_contact = jnp.mean(predicted[:, :, 2:], axis=2, keepdims=True)
+        trivial = jnp.stack([losses.masked_mean(losses._pm_rows(p, target), has) for p in (
+            hand + centre_xyz[:, :, None], hand + target_contact, target - target_contact + centre_xyz[:, :, None],
+            predicted - predicted_contact + target_contact, target - target_contact + predicted_contact)])
+        return match + losses.DENSE_SCORE_WEIGHT * score, (match, score, trivial, jnp.mean(has))
+
+    @jax.jit
+    def chunk(params, state, key):
+        def one(carry, k):
+            params, state = carry
+            idx = jax.random.randint(k, (config.batch_size,), 0, split)
+            grads = jax.grad(lambda p: metrics(p, {f: v[idx] for f, v in rows.items()})[0])(params)
+            updates, state = opt.update(grads, state, params)
+            return (optax.apply_updates(params, updates), state), None
+
+        return jax.lax.scan(one, (params, state), jax.random.split(key, CHUNK))[0]
+
+    held = jax.jit(lambda p, b: metrics(p, b)[1])
+    print(f"{n} expert rows, {split} for training; grasps per object: {float(grasp_valid.sum(1).mean()):.1f} "
+          f"(at most {args.max_grasps}); R {radius} m; SA1 {encoder.sa1}, normalise {encoder.normalise}", flush=True)
+    state, t0 = opt.init(params), time.perf_counter()
+    for i in range(args.updates // CHUNK):
+        params, state = chunk(params, state, jax.random.fold_in(jax.random.PRNGKey(1), i))
+        done = (i + 1) * CHUNK
+        if done in args.eval_at:
+            totals, count = np.zeros(8), 0
+            for lo in range(split, n, 512):
+                m = held(params, {f: v[lo:lo + 512] for f, v in rows.items()})
+                size = min(lo + 512, n) - lo
+                totals += np.array([float(m[0]), float(m[1]), *np.asarray(m[2]), float(m[3])]) * size
+                count += size
+            t = totals / count
+            print(f"{done} updates: held-out per-centre match {t[0]:.4f} m (its rotation at the true contact "
+                  f"{t[5]:.4f} m, the true rotation at its contact {t[6]:.4f} m), score BCE {t[1]:.3f}; trivial "
+                  f"heads: the hand's rotation at the centre {t[2]:.4f} m, at the true contact {t[3]:.4f} m, the "
+                  f"true rotation at the centre {t[4]:.4f} m; centres with a target {t[7]:.2f} "
+                  f"({time.perf_counter() - t0:.0f} s)", flush=True)
+
+
 def study_trainer(args) -> None:
     import jax
     import jax.numpy as jnp
@@ -649,7 +759,7 @@ def study_trainer(args) -> None:
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("study", choices=("features", "offline", "trainer", "failures", "privileged", "goal_error",
-                                     "choice", "nearest"))
+                                     "choice", "nearest", "dense"))
     p.add_argument("run", help="a run folder with a checkpoint (python -m gatac_jax.train --out RUN)")
     p.add_argument("--updates", type=int, default=None, help="updates (features, privileged: 4000 MLP steps; else 3000)")
     p.add_argument("--eval-at", default=None, help="comma-separated update counts to report (default: every 1000)")
@@ -665,11 +775,14 @@ def main() -> None:
     p.add_argument("--algo", default="tac", choices=("bc", "ddpg", "tac"), help="trainer: the loss")
     p.add_argument("--expert-batch", action="store_true",
                    help="trainer: batches from the expert buffer alone (default: half expert, half online)")
+    p.add_argument("--max-grasps", type=int, default=64, help="dense: grasps per object in the targets' sets")
+    p.add_argument("--sa1", default=None, metavar="CENTRES,RADIUS,SAMPLES,W1-W2",
+                   help="dense: the encoder's SA1 layer instead of the preset's, e.g. 16,0.04,16,16-32")
     p.add_argument("--train-fraction", type=float, default=1.0,
                    help="offline: train on this fraction of the training rows (the earliest), in (0, 1]")
     args = p.parse_args()
     args.updates = args.updates or (4000 if args.study in ("features", "privileged", "nearest") else 3000)
-    if args.study in ("offline", "trainer") and args.updates < CHUNK:
+    if args.study in ("offline", "trainer", "dense") and args.updates < CHUNK:
         p.error(f"--updates must be >= {CHUNK}")
     if not 0.0 < args.train_fraction <= 1.0:
         p.error(f"--train-fraction must be in (0, 1], got {args.train_fraction}")
@@ -678,7 +791,7 @@ def main() -> None:
     enable_compilation_cache()
     {"features": study_features, "offline": study_offline, "trainer": study_trainer,
      "failures": study_failures, "privileged": study_privileged, "goal_error": study_goal_error,
-     "choice": study_choice, "nearest": study_nearest}[args.study](args)
+     "choice": study_choice, "nearest": study_nearest, "dense": study_dense}[args.study](args)
 
 
 if __name__ == "__main__":

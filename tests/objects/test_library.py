@@ -157,3 +157,20 @@ def test_cache_builds_once_and_survives_a_corrupt_file(tmp_path, monkeypatch):
 def test_specs_round_trip_through_json():
     for obj in procedural.generate(9) + ycb.proxies():
         assert library.spec_from_json(library.spec_to_json(obj)) == obj
+
+
+def test_denser_grasp_sets_are_cached_apart_and_hold_more_grasps(tmp_path, monkeypatch):
+    monkeypatch.setenv("GATAC_JAX_CACHE", str(tmp_path))
+    default = library.load("train", count=3)
+    dense = library.load("train", count=3, max_grasps=2 * library.MAX_GRASPS)
+    assert dense.names == default.names
+    assert dense.grasp_poses.shape == (len(dense.names), 2 * library.MAX_GRASPS, 4, 4)
+    assert dense.grasp_valid.sum() > default.grasp_valid.sum()
+    files = sorted(p.name for p in library.cache_dir().glob("*-grasps*.npz"))
+    assert files == [f"train-n3-s0-grasps-g{2 * library.MAX_GRASPS}-v{library.CACHE_VERSION}.npz",
+                     f"train-n3-s0-grasps-v{library.CACHE_VERSION}.npz"]
+    # Every grasp comes with its half turn about the approach axis (the second half of each object's set).
+    for poses, valid in zip(dense.grasp_poses, dense.grasp_valid):
+        g = poses[valid]
+        half = len(g) // 2
+        np.testing.assert_allclose(g[half:, :3, :3], g[:half, :3, :3] @ np.diag([-1.0, -1.0, 1.0]), atol=1e-5)

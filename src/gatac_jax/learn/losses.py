@@ -184,19 +184,29 @@ def goal_aux_loss(goal_pred: jax.Array, batch: dict[str, jax.Array], config: "Lo
 DENSE_SCORE_WEIGHT = 0.05
 
 
+def dense_targets(centre_xyz: jax.Array, centre_valid: jax.Array, set_points: jax.Array, set_valid: jax.Array,
+                  radius: float) -> tuple[jax.Array, jax.Array]:
+    """The dense head's per-centre targets (`dense_grasp_loss`): for centres (B, M, 3) with valid (B, M), the grasp
+    nearest the hand (hand-point distance) among the valid grasps (set_points (B, G, 6, 3), set_valid (B, G))
+    whose contact point, the mean of the 4 finger points, is within `radius` m of the centre. Returns (its rotz
+    control points (B, M, 6, 3), arbitrary where there is none; has (B, M) bool, a valid centre with one)."""
+    contact = jnp.mean(set_points[:, :, 2:, :], axis=2)  # (B, G, 3)
+    gap = jnp.linalg.norm(centre_xyz[:, :, None, :] - contact[:, None, :, :], axis=-1)  # (B, M, G)
+    near = set_valid[:, None, :] & (gap < radius)
+    cost = jnp.where(near, hand_distance(set_points)[:, None, :], jnp.inf)
+    target = jnp.take_along_axis(set_points, jnp.argmin(cost, axis=-1)[:, :, None, None], axis=1)
+    return target, centre_valid & jnp.any(near, axis=-1)
+
+
 def dense_grasp_loss(grasps: jax.Array, logits: jax.Array, centre_xyz: jax.Array, centre_valid: jax.Array,
                      set_points: jax.Array, set_valid: jax.Array, radius: float) -> tuple[jax.Array, jax.Array]:
     """The dense grasp head's losses (`LossConfig.dense_radius`): per valid centre (centre_xyz (B, M, 3), valid
     (B, M)), the target is the grasp nearest the hand among the object's valid grasps (set_points (B, G, 6, 3),
     set_valid (B, G)) whose contact point (the mean of the 4 finger points) is within `radius` m of the centre.
-    Returns (the point matching of the predicted grasps (B, M, 7) to their targets, mean over the centres that
-    have one; the score logits' (B, M) binary cross-entropy for "has one", mean over the valid centres)."""
-    contact = jnp.mean(set_points[:, :, 2:, :], axis=2)  # (B, G, 3)
-    gap = jnp.linalg.norm(centre_xyz[:, :, None, :] - contact[:, None, :, :], axis=-1)  # (B, M, G)
-    near = set_valid[:, None, :] & (gap < radius)
-    cost = jnp.where(near, hand_distance(set_points)[:, None, :], jnp.inf)
-    target = jnp.take_along_axis(set_points, jnp.argmin(cost, axis=-1)[:, :, None, None], axis=1)  # (B, M, 6, 3)
-    has = centre_valid & jnp.any(near, axis=-1)
+    Returns (the point matching of the predicted grasps (B, M, 7) to their targets (`dense_targets`), mean over
+    the centres that have one; the score logits' (B, M) binary cross-entropy for "has one", mean over the valid
+    centres)."""
+    target, has = dense_targets(centre_xyz, centre_valid, set_points, set_valid, radius)
     match = masked_mean(_pm_rows(pose_control_points(grasps), target), has)
     score = masked_mean(optax.sigmoid_binary_cross_entropy(logits, has.astype(logits.dtype)), centre_valid)
     return match, score

@@ -8,6 +8,7 @@ unreadable. The folder is `$GATAC_JAX_CACHE/objects` (default `~/.cache/gatac_ja
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 import io
 import json
@@ -123,37 +124,44 @@ class ObjectLibrary:
         return [o.name for o in self.objects]
 
 
-def _grasps_of(obj: ObjectSpec) -> np.ndarray:
+def _grasps_of(obj: ObjectSpec, max_grasps: int = MAX_GRASPS) -> np.ndarray:
     from gatac_jax.expert.grasps import sample_grasps  # the expert package builds on this one's objects
 
-    return sample_grasps(obj, max_grasps=MAX_GRASPS).poses
+    # Denser sets draw from proportionally more candidates (500 for the default 64), so that they are not merely
+    # the same pool spread thinner.
+    return sample_grasps(obj, max_grasps=max_grasps, max_candidates=500 * max(1, max_grasps // MAX_GRASPS)).poses
 
 
-def compute_grasps(objects: tuple[ObjectSpec, ...], workers: int | None = None) -> dict[str, np.ndarray]:
-    """Grasp sets of all objects, padded to MAX_GRASPS (in parallel over processes)."""
+def compute_grasps(objects: tuple[ObjectSpec, ...], workers: int | None = None, max_grasps: int = MAX_GRASPS
+                   ) -> dict[str, np.ndarray]:
+    """Grasp sets of all objects, padded to `max_grasps` (in parallel over processes)."""
     workers = workers or min(len(objects), os.cpu_count() or 1)
+    grasps_of = functools.partial(_grasps_of, max_grasps=max_grasps)
     if workers > 1 and len(objects) > 4:
         with multiprocessing.get_context("spawn").Pool(workers) as pool:
-            sets = pool.map(_grasps_of, objects, chunksize=max(1, len(objects) // (4 * workers)))
+            sets = pool.map(grasps_of, objects, chunksize=max(1, len(objects) // (4 * workers)))
     else:
-        sets = [_grasps_of(o) for o in objects]
-    poses = np.tile(np.eye(4, dtype=np.float32), (len(objects), MAX_GRASPS, 1, 1))
-    valid = np.zeros((len(objects), MAX_GRASPS), bool)
+        sets = [grasps_of(o) for o in objects]
+    poses = np.tile(np.eye(4, dtype=np.float32), (len(objects), max_grasps, 1, 1))
+    valid = np.zeros((len(objects), max_grasps), bool)
     for i, g in enumerate(sets):
         poses[i, : len(g)] = g
         valid[i, : len(g)] = True
     return {"grasp_poses": poses, "grasp_valid": valid}
 
 
-def load(name: str, scale: float | None = None, count: int = TRAIN_COUNT, seed: int = 0) -> ObjectLibrary:
-    """The object set `name` (see `object_set`) with its grasp sets, computed on first use and cached.
+def load(name: str, scale: float | None = None, count: int = TRAIN_COUNT, seed: int = 0,
+         max_grasps: int = MAX_GRASPS) -> ObjectLibrary:
+    """The object set `name` (see `object_set`) with its grasp sets of at most `max_grasps` (half of them the
+    other half's half-turned twins), computed on first use and cached.
 
     Logs the grasp count of every object; objects without a single grasp are dropped (with a warning), since
     neither the expert nor the training protocol can use them.
     """
     objects = object_set(name, scale, count, seed)
     key = recipe_key(name, scale, count, seed)
-    arrays = cached_arrays(f"{key}-grasps", lambda: compute_grasps(objects))
+    suffix = "" if max_grasps == MAX_GRASPS else f"-g{max_grasps}"
+    arrays = cached_arrays(f"{key}-grasps{suffix}", lambda: compute_grasps(objects, max_grasps=max_grasps))
     poses, valid = arrays["grasp_poses"], arrays["grasp_valid"]
     counts = valid.sum(axis=1)
     for obj, n in zip(objects, counts):
