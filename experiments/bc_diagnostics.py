@@ -653,8 +653,9 @@ def study_dense(args) -> None:
     if "object_pose" not in rows:
         raise SystemExit("error: this study needs a run whose rows store object_id and object_pose")
     rows = {k: v for k, v in rows.items() if not k.startswith("next_")}
+    max_grasps = args.max_grasps or library.MAX_GRASPS
     base = library.load(config.objects, config.scale, count=config.object_count)
-    lib = library.load(config.objects, config.scale, count=config.object_count, max_grasps=args.max_grasps)
+    lib = library.load(config.objects, config.scale, count=config.object_count, max_grasps=max_grasps)
     # The rows' object ids index the run's library, which keeps the objects with a grasp in the default sets.
     index = {name: i for i, name in enumerate(lib.names)}
     if any(name not in index for name in base.names):
@@ -671,17 +672,25 @@ def study_dense(args) -> None:
     params = actor.init(jax.random.PRNGKey(0), rows["points"][:1], rows["valid"][:1], rows["remaining"][:1])
     opt = optax.adam(3e-3)
 
-    def metrics(params, batch):
-        """(loss, (per-centre match, score BCE, the trivial heads' and the split matches (5,), the share of
-        centres with a target)) on `batch`."""
+    def dense_losses(params, batch):
+        """((per-centre match, score BCE), (the head's outputs and centres, the row's grasp set)) on `batch`."""
         batch = losses.with_goal_sets(batch, grasp_points, grasp_valid)
         groups = pointnet2.group_indices(encoder, batch["points"], batch["valid"])
         _, sown = actor.apply(params, batch["points"], batch["valid"], batch["remaining"], groups=groups,
                               mutable=["intermediates"])
-        grasps, logits, centre_xyz, centre_valid = sown["intermediates"]["dense_grasps"][0]
-        sets, valid = batch["goal_set_points"], batch["goal_set_valid"]
-        match, score = losses.dense_grasp_loss(grasps, logits, centre_xyz, centre_valid, sets, valid, radius)
-        target, has = losses.dense_targets(centre_xyz, centre_valid, sets, valid, radius)  # the loss's targets
+        outputs = sown["intermediates"]["dense_grasps"][0]  # grasps, logits, centre xyz, centre valid
+        sets = (batch["goal_set_points"], batch["goal_set_valid"])
+        return losses.dense_grasp_loss(*outputs, *sets, radius), (outputs, sets)
+
+    def loss(params, batch):
+        (match, score), _ = dense_losses(params, batch)
+        return match + losses.DENSE_SCORE_WEIGHT * score
+
+    def metrics(params, batch):
+        """(per-centre match, score BCE, the trivial heads' and the split matches (5,), the share of centres
+        with a target) on `batch`."""
+        (match, score), ((grasps, _, centre_xyz, centre_valid), sets) = dense_losses(params, batch)
+        target, has = losses.dense_targets(centre_xyz, centre_valid, *sets, radius)  # the loss's targets
         target_contact = jnp.mean(target[:, :, 2:], axis=2, keepdims=True)
         hand = CONTROL_POINTS_ROTZ - jnp.mean(CONTROL_POINTS_ROTZ[2:], axis=0)  # the hand's rotation, contact at 0
         predicted = pose_control_points(grasps)  # (B, M, 6, 3)
@@ -689,22 +698,22 @@ def study_dense(args) -> None:
         trivial = jnp.stack([losses.masked_mean(losses._pm_rows(p, target), has) for p in (
             hand + centre_xyz[:, :, None], hand + target_contact, target - target_contact + centre_xyz[:, :, None],
             predicted - predicted_contact + target_contact, target - target_contact + predicted_contact)])
-        return match + losses.DENSE_SCORE_WEIGHT * score, (match, score, trivial, jnp.mean(has))
+        return match, score, trivial, jnp.mean(has)
 
     @jax.jit
     def chunk(params, state, key):
         def one(carry, k):
             params, state = carry
             idx = jax.random.randint(k, (config.batch_size,), 0, split)
-            grads = jax.grad(lambda p: metrics(p, {f: v[idx] for f, v in rows.items()})[0])(params)
+            grads = jax.grad(loss)(params, {f: v[idx] for f, v in rows.items()})
             updates, state = opt.update(grads, state, params)
             return (optax.apply_updates(params, updates), state), None
 
         return jax.lax.scan(one, (params, state), jax.random.split(key, CHUNK))[0]
 
-    held = jax.jit(lambda p, b: metrics(p, b)[1])
+    held = jax.jit(metrics)
     print(f"{n} expert rows, {split} for training; grasps per object: {float(grasp_valid.sum(1).mean()):.1f} "
-          f"(at most {args.max_grasps}); R {radius} m; SA1 {encoder.sa1}, normalise {encoder.normalise}", flush=True)
+          f"(at most {max_grasps}); R {radius} m; SA1 {encoder.sa1}, normalise {encoder.normalise}", flush=True)
     state, t0 = opt.init(params), time.perf_counter()
     for i in range(args.updates // CHUNK):
         params, state = chunk(params, state, jax.random.fold_in(jax.random.PRNGKey(1), i))
@@ -775,7 +784,8 @@ def main() -> None:
     p.add_argument("--algo", default="tac", choices=("bc", "ddpg", "tac"), help="trainer: the loss")
     p.add_argument("--expert-batch", action="store_true",
                    help="trainer: batches from the expert buffer alone (default: half expert, half online)")
-    p.add_argument("--max-grasps", type=int, default=64, help="dense: grasps per object in the targets' sets")
+    p.add_argument("--max-grasps", type=int, default=None,
+                   help="dense: grasps per object in the targets' sets (default: the library's, 64)")
     p.add_argument("--sa1", default=None, metavar="CENTRES,RADIUS,SAMPLES,W1-W2",
                    help="dense: the encoder's SA1 layer instead of the preset's, e.g. 16,0.04,16,16-32")
     p.add_argument("--train-fraction", type=float, default=1.0,

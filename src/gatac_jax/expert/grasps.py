@@ -31,6 +31,7 @@ PAD_REACH = 0.010  # m either side of the TCP along the approach that must hold 
 PAD_HALF_WIDTH = 0.012  # m either side of the TCP along hand x that must hold material (pads: +-8.75 mm,
 # plus 3 mm for where the hand really stops: a pad over an edge spins the object out of the grip)
 MAX_TAPER = 0.1  # |contact normal . approach| allowed (about 6 deg off parallel)
+MAX_CANDIDATES = 500  # filtered candidates kept for the collision tests and the spread (bounds the cost)
 
 
 def _hand_boxes(opening: float = 0.04) -> tuple[np.ndarray, np.ndarray]:
@@ -102,7 +103,8 @@ def _frames(y_axes: np.ndarray, approaches_per_pair: int) -> np.ndarray:
 
 
 def sample_grasps(obj: ObjectSpec, seed: int = 0, max_grasps: int = 64, num_contacts: int = 400,
-                  approaches_per_pair: int = 8, surface_samples: int = 1500, max_candidates: int = 500) -> GraspSet:
+                  approaches_per_pair: int = 8, surface_samples: int = 1500,
+                  max_candidates: int = MAX_CANDIDATES) -> GraspSet:
     """Collision-free antipodal grasps of `obj` upright on the table (see the module docstring).
 
     Returns at most `max_grasps`, spread over the candidates; every grasp is also present flipped by pi about its

@@ -125,11 +125,12 @@ class ObjectLibrary:
 
 
 def _grasps_of(obj: ObjectSpec, max_grasps: int = MAX_GRASPS) -> np.ndarray:
-    from gatac_jax.expert.grasps import sample_grasps  # the expert package builds on this one's objects
+    # A local import: the expert package builds on this package's objects.
+    from gatac_jax.expert.grasps import MAX_CANDIDATES, sample_grasps
 
-    # Denser sets draw from proportionally more candidates (500 for the default 64), so that they are not merely
-    # the same pool spread thinner.
-    return sample_grasps(obj, max_grasps=max_grasps, max_candidates=500 * max(1, max_grasps // MAX_GRASPS)).poses
+    # Denser sets draw from proportionally more candidates, so that they are not the same pool spread thinner.
+    candidates = MAX_CANDIDATES * max(1, max_grasps // MAX_GRASPS)
+    return sample_grasps(obj, max_grasps=max_grasps, max_candidates=candidates).poses
 
 
 def compute_grasps(objects: tuple[ObjectSpec, ...], workers: int | None = None, max_grasps: int = MAX_GRASPS
