@@ -57,6 +57,7 @@ def _gate_main(argv):
     (train.main, ["--dense-radius", "0.03"], "needs --goal-conditioned"),
     (train.main, ["--dense-radius", "-0.03", "--goal-conditioned"], "dense-radius"),
     (train.main, ["--dense-radius", "0.03", "--goal-conditioned", "--augment", "mirror"], "augment none"),
+    (train.main, ["--dense-shape"], "need --dense-radius"),
 ])
 def test_entry_points_reject_bad_arguments(main, argv, message, capsys):
     with pytest.raises(SystemExit) as exc:

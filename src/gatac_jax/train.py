@@ -64,6 +64,12 @@ def parse_args(argv: list[str]) -> tuple[argparse.Namespace, TrainConfig]:
                         "those whose contact point is within this many m of it) feeds the goal-conditioned action "
                         "head (needs --goal-conditioned; default 0: off, as GA-DDPG)")
     p.add_argument("--dense-weight", type=float, help="weight of the dense grasp loss (default 1)")
+    p.add_argument("--dense-context", action=argparse.BooleanOptionalAction, default=None,
+                   help="the dense head also reads the encoder's second-layer features at its centre (needs "
+                        "--dense-radius)")
+    p.add_argument("--dense-shape", action=argparse.BooleanOptionalAction, default=None,
+                   help="the dense head also reads the mean and covariance of its ball's points (needs "
+                        "--dense-radius)")
     p.add_argument("--seed", type=int, default=d.seed, help=f"PRNG seed (default {d.seed})")
     p.add_argument("--preset", choices=sorted(PRESET_DEFAULTS), default="cpu",
                    help="cpu (default: small encoder, sized for 2 cores) or paper (GA-DDPG's sizes, for a GPU)")
@@ -134,7 +140,8 @@ def parse_args(argv: list[str]) -> tuple[argparse.Namespace, TrainConfig]:
             aux_weight=args.aux_weight, normalise=args.normalise, augment=args.augment,
             aux_symmetric=args.aux_symmetric, goal_conditioned=args.goal_conditioned,
             goal_set_margin=args.goal_set_margin, teacher_forcing=args.teacher_forcing,
-            dense_radius=args.dense_radius, dense_weight=args.dense_weight,
+            dense_radius=args.dense_radius, dense_weight=args.dense_weight, dense_context=args.dense_context,
+            dense_shape=args.dense_shape,
             encoder_lr=args.encoder_lr, head_lr=args.head_lr,
             num_envs=args.num_envs, updates=args.updates, batch_size=args.batch_size,
             updates_per_episode=args.updates_per_episode, replay_capacity=args.replay_capacity,

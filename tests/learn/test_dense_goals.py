@@ -139,3 +139,26 @@ def test_the_dense_head_refuses_what_it_cannot_do():
         agent.AgentConfig(loss=LossConfig(dense_radius=0.03), goal_conditioned=True, augment="mirror")
     with pytest.raises(ValueError, match="dense_radius"):
         LossConfig(dense_radius=-0.01)
+
+
+@pytest.mark.parametrize("context,shape", [(True, False), (False, True)])
+def test_the_dense_head_reads_the_context_and_shape_it_is_given(batch, context, shape):
+    base = agent.AgentConfig(preset="cpu", goal_conditioned=True, loss=LossConfig(algo="bc", dense_radius=0.05))
+    config = agent.AgentConfig(preset="cpu", goal_conditioned=True, loss=base.loss, dense_context=context,
+                               dense_shape=shape)
+    obs = (batch["points"], batch["valid"], batch["remaining"])
+    width = {c: c.actor.init(jax.random.PRNGKey(0), *obs)["params"]["dense0"]["kernel"].shape[0]
+             for c in (base, config)}
+    extra = config.encoder.sa2.widths[-1] if context else 9
+    assert width[config] == width[base] + extra
+    # Its grasps depend on the new inputs: zeroing their rows of the first layer moves them.
+    params = config.actor.init(jax.random.PRNGKey(0), *obs)
+    cut = dict(params["params"])
+    cut["dense0"] = {**cut["dense0"], "kernel": cut["dense0"]["kernel"].at[width[base]:].set(0.0)}
+
+    def grasps(p):
+        return config.actor.apply(p, *obs, mutable=["intermediates"])[1]["intermediates"]["dense_grasps"][0][0]
+
+    assert float(jnp.max(jnp.abs(grasps(params) - grasps({"params": cut})))) > 1e-4
+    with pytest.raises(ValueError, match="dense_radius"):
+        agent.AgentConfig(goal_conditioned=True, dense_shape=True)

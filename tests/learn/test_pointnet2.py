@@ -116,3 +116,49 @@ def test_shared_features_equal_the_same_features_on_every_point(batch):
     none = jnp.zeros(xyz.shape[:-1] + (0,))
     np.testing.assert_allclose(model.apply(params, xyz, none, valid, shared=shared),
                                model.apply(params, xyz, per_point, valid), rtol=1e-5, atol=1e-6)
+
+
+def test_interpolated_features_weigh_the_nearest_valid_sources_by_inverse_distance():
+    points = jnp.array([[[0.0, 0.0, 0.0], [0.25, 0.0, 0.0], [2.0, 0.0, 0.0]]])
+    sources = jnp.array([[[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.5, 0.0, 0.0], [0.3, 0.0, 0.0]]])
+    feats = jnp.array([[[1.0, 0.0], [3.0, 1.0], [100.0, 0.0], [50.0, 0.0]]])
+    valid = jnp.array([[True, True, False, True]])  # source 2 is invalid: never used however near
+    out = np.asarray(pointnet2.interpolate_features(points, sources, feats, valid, k=2))
+    assert abs(out[0, 0, 0] - 1.0) < 1e-3  # a point on a source takes its feature
+    w = np.array([1 / (1e-6 + 0.25), 1 / (1e-6 + 0.05)])  # point 1: sources 0 and 3 are its two nearest valid
+    np.testing.assert_allclose(out[0, 1], (w @ np.array([[1.0, 0.0], [50.0, 0.0]])) / w.sum(), rtol=1e-5)
+    w = np.array([1 / (1e-6 + 1.0), 1 / (1e-6 + 1.7)])  # point 2: sources 1 and 3
+    np.testing.assert_allclose(out[0, 2], (w @ np.array([[3.0, 1.0], [50.0, 0.0]])) / w.sum(), rtol=1e-5)
+    none = pointnet2.interpolate_features(points, sources, feats, jnp.zeros_like(valid))
+    assert float(jnp.max(jnp.abs(none))) == 0.0
+
+
+def test_ball_moments_give_the_mean_and_the_covariance_of_the_valid_points():
+    rng = np.random.default_rng(0)
+    rel = rng.normal(size=(2, 3, 10, 3)).astype(np.float32) * np.array([0.5, 0.2, 0.01], np.float32)
+    ok = np.ones((2, 3, 10), bool)
+    ok[1, 2, 6:] = False  # a ball with 6 points
+    ok[0, 1] = False  # an empty ball
+    out = np.asarray(pointnet2.ball_moments(jnp.asarray(rel), jnp.asarray(ok)))
+    pts = rel[1, 2, :6]
+    cov = np.cov(pts.T, bias=True)
+    np.testing.assert_allclose(out[1, 2, :3], pts.mean(0), atol=1e-6)
+    np.testing.assert_allclose(out[1, 2, 3:], cov[[0, 1, 2, 0, 0, 1], [0, 1, 2, 1, 2, 2]], atol=1e-6)
+    assert np.all(out[0, 1] == 0.0)
+    # A flat ball (z spread 0.01) has its least variance along z.
+    assert out[0, 0, 5] < min(out[0, 0, 3], out[0, 0, 4])
+
+
+def test_centres_carry_context_and_shape_that_invalid_points_never_change(batch):
+    model = PointNet2(TINY)
+    xyz, valid = batch["points"][:4], batch["valid"][:4]
+    feats = jnp.zeros(xyz.shape[:-1] + (0,))
+    params = model.init(jax.random.PRNGKey(0), xyz, feats, valid)
+    _, centres = model.apply(params, xyz, feats, valid, centres=True)
+    assert centres.context.shape == (4, TINY.sa1.num_centres, TINY.sa2.widths[-1])
+    assert centres.shape.shape == (4, TINY.sa1.num_centres, 9)
+    assert float(jnp.max(jnp.abs(centres.context))) > 0 and float(jnp.max(jnp.abs(centres.shape))) > 0
+    moved = jnp.where(valid[..., None], xyz, xyz + 10.0 * jax.random.normal(jax.random.PRNGKey(1), xyz.shape))
+    _, again = model.apply(params, moved, feats, valid, centres=True)
+    np.testing.assert_allclose(again.context, centres.context, atol=1e-5)
+    np.testing.assert_allclose(again.shape, centres.shape, atol=1e-5)

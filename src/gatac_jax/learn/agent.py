@@ -36,6 +36,8 @@ class AgentConfig:
     normalise: bool = False  # scale-free encoder inputs (`PointNetConfig.normalise`)
     augment: str = "none"  # mirror augmentation of every batch (`augment.MODES`)
     goal_conditioned: bool = False  # the actor's mean reads its predicted goal (`Actor.goal_conditioned`)
+    dense_context: bool = False  # the dense head reads SA2's features at its centre (`Actor.dense_context`)
+    dense_shape: bool = False  # the dense head reads its ball's moments (`Actor.dense_shape`)
 
     def __post_init__(self):
         if self.preset not in PRESETS:
@@ -48,6 +50,8 @@ class AgentConfig:
             raise ValueError("the set-valued and dense goal targets do not mirror their grasp sets: use augment none")
         if self.loss.dense_radius > 0 and not self.goal_conditioned:
             raise ValueError("the dense grasp head feeds the goal-conditioned action head: it needs goal_conditioned")
+        if (self.dense_context or self.dense_shape) and self.loss.dense_radius <= 0:
+            raise ValueError("dense_context and dense_shape are inputs of the dense grasp head: set dense_radius")
 
     @property
     def encoder(self) -> pointnet2.PointNetConfig:
@@ -55,7 +59,8 @@ class AgentConfig:
 
     @property
     def actor(self) -> Actor:
-        return Actor(self.encoder, goal_conditioned=self.goal_conditioned, dense_goals=self.loss.dense_radius > 0)
+        return Actor(self.encoder, goal_conditioned=self.goal_conditioned, dense_goals=self.loss.dense_radius > 0,
+                     dense_context=self.dense_context, dense_shape=self.dense_shape)
 
     @property
     def critic(self) -> Critic:

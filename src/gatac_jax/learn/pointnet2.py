@@ -200,11 +200,45 @@ def group_indices(config: PointNetConfig, xyz: jax.Array, valid: jax.Array) -> G
 
 class Centres(NamedTuple):
     """SA1's centres of a batch of B clouds, for heads that predict per centre (`PointNet2(..., centres=True)`):
-    xyz (B, M1, 3) hand frame m, features (B, M1, C1) the pooled local features of each ball, valid (B, M1)."""
+    xyz (B, M1, 3) hand frame m, features (B, M1, C1) the pooled local features of each ball, valid (B, M1);
+    context (B, M1, C2) SA2's features interpolated at each centre (`interpolate_features`); shape (B, M1, 9) the
+    ball's first and second moments (`ball_moments`). A head that does not read the last two costs nothing for
+    them under jit (dead code)."""
 
     xyz: jax.Array
     features: jax.Array
     valid: jax.Array
+    context: jax.Array
+    shape: jax.Array
+
+
+def interpolate_features(xyz: jax.Array, source_xyz: jax.Array, source_features: jax.Array,
+                         source_valid: jax.Array, k: int = 3) -> jax.Array:
+    """PointNet++'s feature propagation: at points xyz (B, M, 3), the inverse-distance weighted mean of the
+    features (B, S, C) of the k nearest valid sources (source_xyz (B, S, 3), source_valid (B, S)). Returns
+    (B, M, C); zeros where no source is valid. A point on a source takes that source's feature."""
+    d = jnp.linalg.norm(xyz[:, :, None, :] - source_xyz[:, None, :, :], axis=-1)  # (B, M, S)
+    d = jnp.where(source_valid[:, None, :], d, jnp.inf)
+    neg, idx = jax.lax.top_k(-d, min(k, d.shape[-1]))  # the k nearest
+    w = jnp.where(jnp.isfinite(neg), 1.0 / (1e-6 - neg), 0.0)  # 1e-6 m: a source at the point dominates
+    w = w / jnp.maximum(jnp.sum(w, axis=-1, keepdims=True), 1e-12)
+    near = jax.vmap(lambda f, i: f[i])(source_features, idx)  # (B, M, k, C)
+    return jnp.sum(w[..., None] * near, axis=2)
+
+
+def ball_moments(rel: jax.Array, ok: jax.Array) -> jax.Array:
+    """The local shape of balls: rel (B, M, K, 3) the grouped points relative to their centre, in units of the
+    ball's radius, ok (B, M, K). Returns (B, M, 9): the mean offset (3) and the covariance about it (xx, yy, zz,
+    xy, xz, yz), zeros for an empty ball. The ball query pads a ball of fewer than K points with its first hit,
+    which weighs that point a little more. Why: the surface's orientation is the covariance's least axis, which
+    max-pooled point-wise layers of width 16-32 only approximate (docs/results.md)."""
+    w = ok.astype(rel.dtype)[..., None]
+    count = jnp.maximum(jnp.sum(w, axis=2), 1.0)  # (B, M, 1)
+    mean = jnp.sum(rel * w, axis=2) / count
+    d = (rel - mean[:, :, None, :]) * w
+    cov = jnp.einsum("bmki,bmkj->bmij", d, d) / count[..., None]
+    i, j = jnp.array([0, 1, 2, 0, 0, 1]), jnp.array([0, 1, 2, 1, 2, 2])
+    return jnp.concatenate([mean, cov[..., i, j]], axis=-1)
 
 
 def _take(values: jax.Array, idx: jax.Array) -> jax.Array:
@@ -260,5 +294,8 @@ class PointNet2(nn.Module):
         for i, w in enumerate(cfg.fc_widths):
             h = nn.relu(nn.LayerNorm(name=f"fc{i}_norm")(nn.Dense(w, name=f"fc{i}")(h)))
         if centres:
-            return h, Centres(_take(xyz, g.centres1), f1, v1)
+            xyz1 = _take(xyz, g.centres1)
+            rel1 = (_take(xyz, g.balls1) - xyz1[:, :, None, :]) / cfg.sa1.radius  # metres -> ball radii
+            context = interpolate_features(xyz1, _take(xyz1, g.centres2), f2, v2)
+            return h, Centres(xyz1, f1, v1, context, ball_moments(rel1, g.ok1))
         return h

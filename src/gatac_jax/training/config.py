@@ -51,7 +51,8 @@ FIELDS_ADDED_LATER: dict[str, Any] = {"trigger_z": [0.06, 0.11], "normalise": Fa
                                        "aux_symmetric": False, "goal_conditioned": False,
                                        "expert_follow_margin": 0.0, "policy_goals": "expert",
                                        "explore": True, "goal_set_margin": 0.0, "teacher_forcing": False,
-                                       "store_objects": False, "dense_radius": 0.0, "dense_weight": 1.0}
+                                       "store_objects": False, "dense_radius": 0.0, "dense_weight": 1.0,
+                                       "dense_context": False, "dense_shape": False}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -88,6 +89,9 @@ class TrainConfig:
     # goal-conditioned action head, and the weight of its loss; beyond GA-DDPG.
     dense_radius: float = 0.0
     dense_weight: float = 1.0
+    # What the dense head reads besides its ball (`Actor.dense_context`, `Actor.dense_shape`).
+    dense_context: bool = False
+    dense_shape: bool = False
     seed: int = 0
     preset: str = "cpu"  # encoder size (learn/pointnet2.py) and the defaults in PRESET_DEFAULTS
     objects: str = "train"  # train (procedural shapes), ycb, or a mesh file / folder
@@ -182,6 +186,8 @@ class TrainConfig:
              "dense-radius needs --goal-conditioned (the action head reads the dense grasp)")
         need(self.dense_radius == 0 or self.augment == "none", "dense-radius needs --augment none")
         need(self.dense_radius == 0 or self.store_objects, "dense-radius needs rows that store their object")
+        need(self.dense_radius > 0 or not (self.dense_context or self.dense_shape),
+             "dense-context and dense-shape need --dense-radius")
         need(not self.teacher_forcing or self.policy_goals == "expert",
              "teacher-forcing needs --policy-goals expert (the goal its action labels point at)")
         parse_camera(self.camera)  # raises ValueError on a bad value
@@ -217,7 +223,8 @@ class TrainConfig:
                                                                dense_radius=self.dense_radius,
                                                                dense_weight=self.dense_weight),
                            encoder_lr=self.encoder_lr, head_lr=self.head_lr, normalise=self.normalise,
-                           augment=self.augment, goal_conditioned=self.goal_conditioned)
+                           augment=self.augment, goal_conditioned=self.goal_conditioned,
+                           dense_context=self.dense_context, dense_shape=self.dense_shape)
 
     def hyper(self) -> Hyper:
         import jax.numpy as jnp
