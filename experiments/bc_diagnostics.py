@@ -669,7 +669,7 @@ def study_dense(args) -> None:
         encoder = dataclasses.replace(encoder, sa1=pointnet2.SetAbstraction(
             int(centres), float(radius_sa1), int(samples), tuple(int(w) for w in widths.split("-"))))
     actor = Actor(encoder, goal_conditioned=True, dense_goals=True, dense_context=config.dense_context,
-                  dense_shape=config.dense_shape)
+                  dense_moments=config.dense_moments)
     params = actor.init(jax.random.PRNGKey(0), rows["points"][:1], rows["valid"][:1], rows["remaining"][:1])
     opt = optax.adam(3e-3)
 

@@ -4,6 +4,8 @@
 # proxies (EPISODES per proxy, one seed). A screen, not the CPU result: GPU runs are not bit-reproducible, and a
 # variant that wins here is then run on the CPU. A run folder left by an earlier call on the same warm machine is
 # resumed. Logs, JSON and metrics come back as OUTDIR/screen.tar.gz, also when the call is cut short.
+# Variant files written before 2026-12-17 begin every line with the flags of the defaults of then (GA-DDPG's
+# network: --no-normalise --no-goal-conditioned --dense-radius 0), so that they still mean what they measured.
 # Usage (repo root, device machine):
 #   bash experiments/gpu_variants.sh OUTDIR VARIANTS_FILE [TRAIN_SECONDS [EPISODES [EVAL_SECONDS]]]
 set -uo pipefail

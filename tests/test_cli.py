@@ -52,12 +52,14 @@ def _gate_main(argv):
     (train.main, ["--policy-goals", "hindsight"], "--policy-goals"),
     (train.main, ["--expert-init-max", "-1"], "expert-init-max"),
     (train.main, ["--goal-set-margin", "-0.1"], "goal-set-margin"),
-    (train.main, ["--teacher-forcing"], "teacher-forcing needs"),
-    (train.main, ["--goal-set-margin", "0.02", "--augment", "mirror"], "augment none"),
-    (train.main, ["--dense-radius", "0.03"], "needs --goal-conditioned"),
+    (train.main, ["--teacher-forcing", "--no-goal-conditioned", "--dense-radius", "0"], "teacher-forcing needs"),
+    (train.main, ["--goal-set-margin", "0.02", "--augment", "mirror", "--dense-radius", "0"], "augment none"),
+    (train.main, ["--dense-radius", "0.03", "--no-goal-conditioned"], "needs --goal-conditioned"),
+    (train.main, ["--augment", "mirror"], "dense-radius needs --augment none"),
     (train.main, ["--dense-radius", "-0.03", "--goal-conditioned"], "dense-radius"),
-    (train.main, ["--dense-radius", "0.03", "--goal-conditioned", "--augment", "mirror"], "augment none"),
-    (train.main, ["--dense-shape"], "need --dense-radius"),
+    (train.main, ["--dense-moments", "--dense-radius", "0"], "need --dense-radius"),
+    (train.main, ["--teacher-forcing"], "teacher-forcing needs --dense-radius 0"),
+    (train.main, ["--goal-set-margin", "0.02"], "goal-set-margin needs --dense-radius 0"),
 ])
 def test_entry_points_reject_bad_arguments(main, argv, message, capsys):
     with pytest.raises(SystemExit) as exc:

@@ -7,6 +7,8 @@
 actions/s (one action = IK + 0.15 s of physics) over `--steps` auto-resetting steps with random actions.
 `update` measures the compiled learner update (actor + critic, one batch of 1024-point clouds): compile time,
 updates/s over `--steps` updates inside one `lax.scan`, and the FLOPs per update that XLA's cost analysis counts.
+It times GA-DDPG's network (`AgentConfig`'s defaults), not the training default's dense grasp head, whose loss
+needs grasp sets in the batch; a training run's metrics.csv times that one (time/updates_per_s).
 Results go to stdout as a table and, with --json, to a list of rows.
 """
 

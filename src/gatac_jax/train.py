@@ -44,14 +44,14 @@ def parse_args(argv: list[str]) -> tuple[argparse.Namespace, TrainConfig]:
     p.add_argument("--head-lr", type=float, help="AdamW learning rate of the MLP heads (default: cpu 9e-4, paper 3e-4)")
     p.add_argument("--normalise", action=argparse.BooleanOptionalAction, default=None,
                    help="scale-free encoder inputs: ball xyz / radius, cloud xyz about its centroid / 0.1 m, "
-                        "goals about the centroid (beyond GA-DDPG)")
+                        "goals about the centroid (default on; beyond GA-DDPG)")
     p.add_argument("--augment", choices=AUGMENT_MODES, default=None,
                    help="mirror augmentation of every batch: mirror (left-right) or all (the gripper's four "
                         "symmetries); beyond GA-DDPG")
     p.add_argument("--aux-symmetric", action=argparse.BooleanOptionalAction, default=None,
                    help="goal-aux loss blind to the grasp's half turn about its approach axis (beyond GA-DDPG)")
     p.add_argument("--goal-conditioned", action=argparse.BooleanOptionalAction, default=None,
-                   help="the actor's action head also reads its own goal prediction (beyond GA-DDPG)")
+                   help="the actor's action head also reads its own goal prediction (default on; beyond GA-DDPG)")
     p.add_argument("--goal-set-margin", type=float,
                    help="set-valued goal target: the goal-aux loss matches the grasp nearest the prediction among "
                         "those at most this far (m of hand-point distance) further from the hand than the expert's "
@@ -62,12 +62,12 @@ def parse_args(argv: list[str]) -> tuple[argparse.Namespace, TrainConfig]:
     p.add_argument("--dense-radius", type=float,
                    help="> 0: a dense grasp head (each encoder centre predicts the grasp nearest the hand among "
                         "those whose contact point is within this many m of it) feeds the goal-conditioned action "
-                        "head (needs --goal-conditioned; default 0: off, as GA-DDPG)")
+                        "head (needs --goal-conditioned; default 0.03; 0: off, as GA-DDPG)")
     p.add_argument("--dense-weight", type=float, help="weight of the dense grasp loss (default 1)")
     p.add_argument("--dense-context", action=argparse.BooleanOptionalAction, default=None,
                    help="the dense head also reads the encoder's second-layer features at its centre (needs "
                         "--dense-radius)")
-    p.add_argument("--dense-shape", action=argparse.BooleanOptionalAction, default=None,
+    p.add_argument("--dense-moments", action=argparse.BooleanOptionalAction, default=None,
                    help="the dense head also reads the mean and covariance of its ball's points (needs "
                         "--dense-radius)")
     p.add_argument("--seed", type=int, default=d.seed, help=f"PRNG seed (default {d.seed})")
@@ -141,7 +141,7 @@ def parse_args(argv: list[str]) -> tuple[argparse.Namespace, TrainConfig]:
             aux_symmetric=args.aux_symmetric, goal_conditioned=args.goal_conditioned,
             goal_set_margin=args.goal_set_margin, teacher_forcing=args.teacher_forcing,
             dense_radius=args.dense_radius, dense_weight=args.dense_weight, dense_context=args.dense_context,
-            dense_shape=args.dense_shape,
+            dense_moments=args.dense_moments,
             encoder_lr=args.encoder_lr, head_lr=args.head_lr,
             num_envs=args.num_envs, updates=args.updates, batch_size=args.batch_size,
             updates_per_episode=args.updates_per_episode, replay_capacity=args.replay_capacity,

@@ -141,11 +141,11 @@ def test_the_dense_head_refuses_what_it_cannot_do():
         LossConfig(dense_radius=-0.01)
 
 
-@pytest.mark.parametrize("context,shape", [(True, False), (False, True)])
-def test_the_dense_head_reads_the_context_and_shape_it_is_given(batch, context, shape):
+@pytest.mark.parametrize("context,moments", [(True, False), (False, True)])
+def test_the_dense_head_reads_the_context_and_moments_it_is_given(batch, context, moments):
     base = agent.AgentConfig(preset="cpu", goal_conditioned=True, loss=LossConfig(algo="bc", dense_radius=0.05))
     config = agent.AgentConfig(preset="cpu", goal_conditioned=True, loss=base.loss, dense_context=context,
-                               dense_shape=shape)
+                               dense_moments=moments)
     obs = (batch["points"], batch["valid"], batch["remaining"])
     width = {c: c.actor.init(jax.random.PRNGKey(0), *obs)["params"]["dense0"]["kernel"].shape[0]
              for c in (base, config)}
@@ -161,4 +161,4 @@ def test_the_dense_head_reads_the_context_and_shape_it_is_given(batch, context, 
 
     assert float(jnp.max(jnp.abs(grasps(params) - grasps({"params": cut})))) > 1e-4
     with pytest.raises(ValueError, match="dense_radius"):
-        agent.AgentConfig(goal_conditioned=True, dense_shape=True)
+        agent.AgentConfig(goal_conditioned=True, dense_moments=True)

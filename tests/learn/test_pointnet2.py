@@ -149,16 +149,16 @@ def test_ball_moments_give_the_mean_and_the_covariance_of_the_valid_points():
     assert out[0, 0, 5] < min(out[0, 0, 3], out[0, 0, 4])
 
 
-def test_centres_carry_context_and_shape_that_invalid_points_never_change(batch):
+def test_centres_carry_context_and_moments_that_invalid_points_never_change(batch):
     model = PointNet2(TINY)
     xyz, valid = batch["points"][:4], batch["valid"][:4]
     feats = jnp.zeros(xyz.shape[:-1] + (0,))
     params = model.init(jax.random.PRNGKey(0), xyz, feats, valid)
     _, centres = model.apply(params, xyz, feats, valid, centres=True)
     assert centres.context.shape == (4, TINY.sa1.num_centres, TINY.sa2.widths[-1])
-    assert centres.shape.shape == (4, TINY.sa1.num_centres, 9)
-    assert float(jnp.max(jnp.abs(centres.context))) > 0 and float(jnp.max(jnp.abs(centres.shape))) > 0
+    assert centres.moments.shape == (4, TINY.sa1.num_centres, 9)
+    assert float(jnp.max(jnp.abs(centres.context))) > 0 and float(jnp.max(jnp.abs(centres.moments))) > 0
     moved = jnp.where(valid[..., None], xyz, xyz + 10.0 * jax.random.normal(jax.random.PRNGKey(1), xyz.shape))
     _, again = model.apply(params, moved, feats, valid, centres=True)
     np.testing.assert_allclose(again.context, centres.context, atol=1e-5)
-    np.testing.assert_allclose(again.shape, centres.shape, atol=1e-5)
+    np.testing.assert_allclose(again.moments, centres.moments, atol=1e-5)

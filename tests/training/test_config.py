@@ -59,7 +59,8 @@ def test_the_terminal_row_is_the_last_step_that_executed_an_action():
 
 
 def test_learner_options_reach_the_agent_and_older_checkpoints_load_without_them():
-    mine = with_preset("cpu", normalise=True, augment="mirror", aux_symmetric=True, goal_conditioned=True)
+    mine = with_preset("cpu", normalise=True, augment="mirror", aux_symmetric=True, goal_conditioned=True,
+                       dense_radius=0.0)
     agent_config = mine.agent_config()
     assert agent_config.encoder.normalise and agent_config.actor.encoder.normalise
     assert (agent_config.augment, agent_config.loss.aux_symmetric, agent_config.actor.goal_conditioned) == (
@@ -97,9 +98,14 @@ def test_older_checkpoints_keep_the_expert_prefix_of_their_algorithm():
 
 
 def test_the_dense_head_reaches_the_actor_and_the_loss_and_older_checkpoints_have_none():
-    mine = with_preset("cpu", goal_conditioned=True, dense_radius=0.03, dense_weight=2.0)
+    default = with_preset("cpu").agent_config()  # the default learner: the dense head, scale-free inputs
+    assert default.actor.dense_goals and default.actor.goal_conditioned and default.encoder.normalise
+    assert not (default.actor.dense_context or default.actor.dense_moments)
+    mine = with_preset("cpu", dense_radius=0.05, dense_weight=2.0, dense_context=True)
     agent_config = mine.agent_config()
-    assert agent_config.actor.dense_goals and agent_config.loss.dense_radius == 0.03
+    assert agent_config.actor.dense_goals and agent_config.loss.dense_radius == 0.05 and agent_config.actor.dense_context
     assert agent_config.loss.dense_weight == 2.0 and agent_config.loss.needs_goal_sets
-    older = TrainConfig.from_dict({k: v for k, v in mine.to_dict().items() if k not in ("dense_radius", "dense_weight")})
+    older = TrainConfig.from_dict({k: v for k, v in mine.to_dict().items()
+                                   if k not in ("dense_radius", "dense_weight", "dense_context", "dense_moments")})
     assert older.dense_radius == 0.0 and not older.agent_config().actor.dense_goals
+    assert not (older.dense_context or older.dense_moments)

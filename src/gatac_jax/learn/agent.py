@@ -37,7 +37,7 @@ class AgentConfig:
     augment: str = "none"  # mirror augmentation of every batch (`augment.MODES`)
     goal_conditioned: bool = False  # the actor's mean reads its predicted goal (`Actor.goal_conditioned`)
     dense_context: bool = False  # the dense head reads SA2's features at its centre (`Actor.dense_context`)
-    dense_shape: bool = False  # the dense head reads its ball's moments (`Actor.dense_shape`)
+    dense_moments: bool = False  # the dense head reads its ball's moments (`Actor.dense_moments`)
 
     def __post_init__(self):
         if self.preset not in PRESETS:
@@ -50,8 +50,8 @@ class AgentConfig:
             raise ValueError("the set-valued and dense goal targets do not mirror their grasp sets: use augment none")
         if self.loss.dense_radius > 0 and not self.goal_conditioned:
             raise ValueError("the dense grasp head feeds the goal-conditioned action head: it needs goal_conditioned")
-        if (self.dense_context or self.dense_shape) and self.loss.dense_radius <= 0:
-            raise ValueError("dense_context and dense_shape are inputs of the dense grasp head: set dense_radius")
+        if (self.dense_context or self.dense_moments) and self.loss.dense_radius <= 0:
+            raise ValueError("dense_context and dense_moments are inputs of the dense grasp head: set dense_radius")
 
     @property
     def encoder(self) -> pointnet2.PointNetConfig:
@@ -60,7 +60,7 @@ class AgentConfig:
     @property
     def actor(self) -> Actor:
         return Actor(self.encoder, goal_conditioned=self.goal_conditioned, dense_goals=self.loss.dense_radius > 0,
-                     dense_context=self.dense_context, dense_shape=self.dense_shape)
+                     dense_context=self.dense_context, dense_moments=self.dense_moments)
 
     @property
     def critic(self) -> Critic:

@@ -109,9 +109,9 @@ class Actor(nn.Module):
     dense_hidden: tuple[int, ...] = (128, 128)
     # What each centre's dense head reads besides its ball's pooled feature, its position and the global feature:
     # SA2's features interpolated at the centre (`Centres.context`, the 4 cm neighbourhood), and the ball's
-    # moments (`Centres.shape`, the local surface orientation). Changes beyond Contact-GraspNet's layout.
+    # moments (`Centres.moments`, the local surface orientation). Changes beyond Contact-GraspNet's layout.
     dense_context: bool = False
-    dense_shape: bool = False
+    dense_moments: bool = False
 
     @nn.compact
     def __call__(self, xyz, valid, remaining, groups: Groups | None = None, goal_in: jax.Array | None = None):
@@ -141,13 +141,15 @@ class Actor(nn.Module):
 
     def _dense(self, feat: jax.Array, centres: Centres) -> tuple[jax.Array, jax.Array]:
         """Per SA1 centre: a grasp (B, M1, 7) [quat, t] in the hand frame and a score logit (B, M1), from the
-        centre's local feature, its position and the cloud's global feature `feat` (B, F)."""
+        centre's local feature, its position and the cloud's global feature `feat` (B, F); with `dense_context`
+        and `dense_moments` also SA2's features at the centre and its ball's moments."""
         b, m, _ = centres.xyz.shape
-        inputs = [centres.features, centres.xyz / CLOUD_SCALE, jnp.broadcast_to(feat[:, None, :], (b, m, feat.shape[-1]))]
+        inputs = [centres.features, centres.xyz / CLOUD_SCALE,
+                  jnp.broadcast_to(feat[:, None, :], (b, m, feat.shape[-1]))]
         if self.dense_context:
             inputs.append(centres.context)
-        if self.dense_shape:
-            inputs.append(centres.shape)
+        if self.dense_moments:
+            inputs.append(centres.moments)
         x = jnp.concatenate(inputs, axis=-1)
         raw = nn.Dense(8, kernel_init=_xavier, name="dense_out")(_mlp(x, self.dense_hidden, "dense"))
         # About the hand's own rotation: an empty cloud's centres give raw = 0 exactly (zero features, zero

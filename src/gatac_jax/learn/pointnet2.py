@@ -201,7 +201,7 @@ def group_indices(config: PointNetConfig, xyz: jax.Array, valid: jax.Array) -> G
 class Centres(NamedTuple):
     """SA1's centres of a batch of B clouds, for heads that predict per centre (`PointNet2(..., centres=True)`):
     xyz (B, M1, 3) hand frame m, features (B, M1, C1) the pooled local features of each ball, valid (B, M1);
-    context (B, M1, C2) SA2's features interpolated at each centre (`interpolate_features`); shape (B, M1, 9) the
+    context (B, M1, C2) SA2's features interpolated at each centre (`interpolate_features`); moments (B, M1, 9) the
     ball's first and second moments (`ball_moments`). A head that does not read the last two costs nothing for
     them under jit (dead code)."""
 
@@ -209,7 +209,7 @@ class Centres(NamedTuple):
     features: jax.Array
     valid: jax.Array
     context: jax.Array
-    shape: jax.Array
+    moments: jax.Array
 
 
 def interpolate_features(xyz: jax.Array, source_xyz: jax.Array, source_features: jax.Array,

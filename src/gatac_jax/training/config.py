@@ -1,7 +1,9 @@
 """TrainConfig: every default of a training run, its presets, and its round trip through a checkpoint.
 
-Defaults follow GA-DDPG's protocol (`ga_ddpg.md` §4.3, §5.5) except where a 2-core CPU forces smaller numbers;
-those are the `cpu` preset's values and say so. Everything here is static (shapes, counts, switches) except q,
+Defaults follow GA-DDPG's protocol (`ga_ddpg.md` §4.3, §5.5) except where a 2-core CPU forces smaller numbers
+(those are the `cpu` preset's values and say so) and for three learner changes beyond GA-DDPG that the measurements
+of docs/results.md put in: scale-free encoder inputs, a goal-conditioned action head and a dense grasp head
+(`TrainConfig.normalise`, `goal_conditioned`, `dense_radius`). Everything here is static (shapes, counts, switches) except q,
 alpha and lam, which enter the compiled program as traced arrays (`losses.Hyper`), so a q sweep reuses one compile.
 """
 
@@ -27,8 +29,8 @@ PRESET_DEFAULTS: dict[str, dict[str, Any]] = {
     # is accumulated over steps anyway), 32 envs per iteration and buffers of 30k transitions each.
     # Its replay also stores each cloud's PointNet++ grouping (recomputing it per update cost more than the networks).
     # Its learning rates are 3x GA-DDPG's and its goal-aux weight a tenth (see TrainConfig.aux_weight). It runs
-    # 1.5x GA-DDPG's updates per episode (30 per 7), 6500 updates in 49 iterations: 24.0 % YCB success in 26 min
-    # (docs/results.md). With Handover-Sim's trigger box (TrainConfig.trigger_z) it gave 10.4 %, against 8.6 % with
+    # 1.5x GA-DDPG's updates per episode (30 per 7), 6500 updates in 49 iterations: with GA-DDPG's network 24.0 %
+    # YCB success in 26 min, with the default learner 39.3 % and 44.8 % (seeds 0, 1) in ~30 min (docs/results.md). With Handover-Sim's trigger box (TrainConfig.trigger_z) it gave 10.4 %, against 8.6 % with
     # 40/7 and 6000 updates in 34 iterations; 60/7 and 9000 updates in 34 iterations did not beat the latter: more
     # episodes help here, more updates on the same ones do not. The rollouts, not the updates, are most of a CPU
     # iteration.
@@ -52,7 +54,7 @@ FIELDS_ADDED_LATER: dict[str, Any] = {"trigger_z": [0.06, 0.11], "normalise": Fa
                                        "expert_follow_margin": 0.0, "policy_goals": "expert",
                                        "explore": True, "goal_set_margin": 0.0, "teacher_forcing": False,
                                        "store_objects": False, "dense_radius": 0.0, "dense_weight": 1.0,
-                                       "dense_context": False, "dense_shape": False}
+                                       "dense_context": False, "dense_moments": False}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -74,11 +76,14 @@ class TrainConfig:
     # Learner changes beyond GA-DDPG, for every algorithm (docs/results.md measures them): scale-free encoder
     # inputs (`PointNetConfig.normalise`), mirror augmentation of the batches (`learn/augment.py`), and goal-aux
     # losses blind to a grasp's half turn about its approach axis (`LossConfig.aux_symmetric`), and an action head
-    # that reads the predicted goal (`Actor.goal_conditioned`).
-    normalise: bool = False
+    # that reads the predicted goal (`Actor.goal_conditioned`). The default has the scale-free inputs and the
+    # goal-conditioned action head, fed by the dense grasp head below: over two training seeds they lift the cpu
+    # default from 23.0 % to 42.0 % YCB success (the GA-DDPG network: --no-normalise --no-goal-conditioned
+    # --dense-radius 0; docs/results.md, the ablation table).
+    normalise: bool = True
     augment: str = "none"
     aux_symmetric: bool = False
-    goal_conditioned: bool = False
+    goal_conditioned: bool = True
     # A set-valued goal target (`LossConfig.goal_set_margin`, m; 0: the row's goal alone, GA-DDPG's) and teacher
     # forcing of the goal-conditioned action head (`LossConfig.teacher_forcing`), beyond GA-DDPG: together the
     # goal head may pick any grasp the cloud cannot tell from the expert's choice, and the action head turns it
@@ -87,11 +92,11 @@ class TrainConfig:
     teacher_forcing: bool = False
     # A dense grasp head (`LossConfig.dense_radius`, m; 0: off) whose grasp nearest the hand feeds the
     # goal-conditioned action head, and the weight of its loss; beyond GA-DDPG.
-    dense_radius: float = 0.0
+    dense_radius: float = 0.03
     dense_weight: float = 1.0
-    # What the dense head reads besides its ball (`Actor.dense_context`, `Actor.dense_shape`).
+    # What the dense head reads besides its ball (`Actor.dense_context`, `Actor.dense_moments`).
     dense_context: bool = False
-    dense_shape: bool = False
+    dense_moments: bool = False
     seed: int = 0
     preset: str = "cpu"  # encoder size (learn/pointnet2.py) and the defaults in PRESET_DEFAULTS
     objects: str = "train"  # train (procedural shapes), ycb, or a mesh file / folder
@@ -141,7 +146,9 @@ class TrainConfig:
     # closing on it, lifts 66 % of the YCB proxies; with 0.09 m, 92 % (docs/results.md). GA-DDPG's own tabletop
     # trigger is stricter still (object pixels closer than 4.5 cm to the camera: hand z < 0.081 m).
     trigger_z: tuple[float, float] = EnvConfig.trigger_z_range  # (0.06, 0.09)
-    eval_every: int = 10  # iterations between evaluations (0: none)
+    # Iterations between evaluations (0: none; a run also evaluates at its end). Each evaluation of the cpu run
+    # takes ~35 s of its ~30 minutes on 2 cores, so the default evaluates at iteration 25 and at the end.
+    eval_every: int = 25
     eval_episodes: int = 36  # episodes per evaluation, spread over the eval objects
     checkpoint_every: int = 10  # iterations between checkpoints (and one at the end)
 
@@ -177,17 +184,21 @@ class TrainConfig:
         need(self.augment in AUGMENT_MODES, f"augment must be one of {', '.join(AUGMENT_MODES)}; got {self.augment!r}")
         need(self.goal_set_margin >= 0, f"goal-set-margin must be >= 0, got {self.goal_set_margin}")
         need(not self.teacher_forcing or self.goal_conditioned, "teacher-forcing needs --goal-conditioned")
+        # Both act on the global goal head, which the dense head replaces as the action head's input.
+        need(not self.teacher_forcing or self.dense_radius == 0, "teacher-forcing needs --dense-radius 0")
+        need(self.goal_set_margin == 0 or self.dense_radius == 0, "goal-set-margin needs --dense-radius 0")
         need(self.goal_set_margin == 0 or self.augment == "none", "goal-set-margin needs --augment none")
         need(self.goal_set_margin == 0 or not self.aux_symmetric, "goal-set-margin replaces --aux-symmetric "
              "(the grasp sets hold both half turns)")
         need(self.goal_set_margin == 0 or self.store_objects, "goal-set-margin needs rows that store their object")
         need(self.dense_radius >= 0 and self.dense_weight >= 0, "dense-radius and dense-weight must be >= 0")
         need(self.dense_radius == 0 or self.goal_conditioned,
-             "dense-radius needs --goal-conditioned (the action head reads the dense grasp)")
-        need(self.dense_radius == 0 or self.augment == "none", "dense-radius needs --augment none")
+             "dense-radius needs --goal-conditioned (the action head reads the dense grasp), or use --dense-radius 0")
+        need(self.dense_radius == 0 or self.augment == "none",
+             "dense-radius needs --augment none (its grasp sets are not mirrored), or use --dense-radius 0")
         need(self.dense_radius == 0 or self.store_objects, "dense-radius needs rows that store their object")
-        need(self.dense_radius > 0 or not (self.dense_context or self.dense_shape),
-             "dense-context and dense-shape need --dense-radius")
+        need(self.dense_radius > 0 or not (self.dense_context or self.dense_moments),
+             "dense-context and dense-moments need --dense-radius")
         need(not self.teacher_forcing or self.policy_goals == "expert",
              "teacher-forcing needs --policy-goals expert (the goal its action labels point at)")
         parse_camera(self.camera)  # raises ValueError on a bad value
@@ -224,7 +235,7 @@ class TrainConfig:
                                                                dense_weight=self.dense_weight),
                            encoder_lr=self.encoder_lr, head_lr=self.head_lr, normalise=self.normalise,
                            augment=self.augment, goal_conditioned=self.goal_conditioned,
-                           dense_context=self.dense_context, dense_shape=self.dense_shape)
+                           dense_context=self.dense_context, dense_moments=self.dense_moments)
 
     def hyper(self) -> Hyper:
         import jax.numpy as jnp
