@@ -1,10 +1,11 @@
 """TrainConfig: every default of a training run, its presets, and its round trip through a checkpoint.
 
 Defaults follow GA-DDPG's protocol (`ga_ddpg.md` §4.3, §5.5) except where a 2-core CPU forces smaller numbers
-(those are the `cpu` preset's values and say so) and for three learner changes beyond GA-DDPG that the measurements
-of docs/results.md put in: scale-free encoder inputs, a goal-conditioned action head and a dense grasp head
-(`TrainConfig.normalise`, `goal_conditioned`, `dense_radius`). Everything here is static (shapes, counts, switches) except q,
-alpha and lam, which enter the compiled program as traced arrays (`losses.Hyper`), so a q sweep reuses one compile.
+(those are the `cpu` preset's values and say so) and for three learner changes beyond GA-DDPG that the
+measurements of docs/results.md put in: scale-free encoder inputs, a goal-conditioned action head and a dense
+grasp head (`TrainConfig.normalise`, `goal_conditioned`, `dense_radius`). Everything here is static (shapes,
+counts, switches) except q, alpha and lam, which enter the compiled program as traced arrays (`losses.Hyper`), so
+a q sweep reuses one compile.
 """
 
 from __future__ import annotations
@@ -30,7 +31,8 @@ PRESET_DEFAULTS: dict[str, dict[str, Any]] = {
     # Its replay also stores each cloud's PointNet++ grouping (recomputing it per update cost more than the networks).
     # Its learning rates are 3x GA-DDPG's and its goal-aux weight a tenth (see TrainConfig.aux_weight). It runs
     # 1.5x GA-DDPG's updates per episode (30 per 7), 6500 updates in 49 iterations: with GA-DDPG's network 24.0 %
-    # YCB success in 26 min, with the default learner 39.3 % and 44.8 % (seeds 0, 1) in ~30 min (docs/results.md). With Handover-Sim's trigger box (TrainConfig.trigger_z) it gave 10.4 %, against 8.6 % with
+    # YCB success in 26 min, with the default learner 39.3 % and 44.8 % (seeds 0, 1) in ~30 min
+    # (docs/results.md). With Handover-Sim's trigger box (TrainConfig.trigger_z) it gave 10.4 %, against 8.6 % with
     # 40/7 and 6000 updates in 34 iterations; 60/7 and 9000 updates in 34 iterations did not beat the latter: more
     # episodes help here, more updates on the same ones do not. The rollouts, not the updates, are most of a CPU
     # iteration.
