@@ -103,7 +103,8 @@ def test_the_dense_head_reaches_the_actor_and_the_loss_and_older_checkpoints_hav
     assert not (default.actor.dense_context or default.actor.dense_moments)
     mine = with_preset("cpu", dense_radius=0.05, dense_weight=2.0, dense_context=True)
     agent_config = mine.agent_config()
-    assert agent_config.actor.dense_goals and agent_config.loss.dense_radius == 0.05 and agent_config.actor.dense_context
+    assert agent_config.actor.dense_goals and agent_config.actor.dense_context
+    assert agent_config.loss.dense_radius == 0.05
     assert agent_config.loss.dense_weight == 2.0 and agent_config.loss.needs_goal_sets
     older = TrainConfig.from_dict({k: v for k, v in mine.to_dict().items()
                                    if k not in ("dense_radius", "dense_weight", "dense_context", "dense_moments")})
