@@ -162,3 +162,15 @@ def test_centres_carry_context_and_moments_that_invalid_points_never_change(batc
     _, again = model.apply(params, moved, feats, valid, centres=True)
     np.testing.assert_allclose(again.context, centres.context, atol=1e-5)
     np.testing.assert_allclose(again.moments, centres.moments, atol=1e-5)
+
+
+def test_ball_moments_are_in_ball_radii_with_or_without_normalise(batch):
+    xyz, valid = batch["points"][:2], batch["valid"][:2]
+    feats = jnp.zeros(xyz.shape[:-1] + (0,))
+    moments = []
+    for normalise in (False, True):
+        model = PointNet2(PointNetConfig(TINY.sa1, TINY.sa2, TINY.global_widths, TINY.fc_widths, normalise=normalise))
+        params = model.init(jax.random.PRNGKey(0), xyz, feats, valid)
+        moments.append(model.apply(params, xyz, feats, valid, centres=True)[1].moments)
+    np.testing.assert_allclose(moments[1], moments[0], atol=1e-5)
+    assert float(jnp.max(jnp.abs(moments[0][..., :3]))) <= 1.0 + 1e-5  # offsets within one radius

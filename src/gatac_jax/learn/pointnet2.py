@@ -212,6 +212,11 @@ class Centres(NamedTuple):
     moments: jax.Array
 
 
+def _take(values: jax.Array, idx: jax.Array) -> jax.Array:
+    """Per-cloud gather: values (B, N, ...) at idx (B, ...) -> (B, ..., ...)."""
+    return jax.vmap(lambda v, i: v[i])(values, idx)
+
+
 def interpolate_features(xyz: jax.Array, source_xyz: jax.Array, source_features: jax.Array,
                          source_valid: jax.Array, k: int = 3) -> jax.Array:
     """PointNet++'s feature propagation: at points xyz (B, M, 3), the inverse-distance weighted mean of the
@@ -222,7 +227,7 @@ def interpolate_features(xyz: jax.Array, source_xyz: jax.Array, source_features:
     neg, idx = jax.lax.top_k(-d, min(k, d.shape[-1]))  # the k nearest
     w = jnp.where(jnp.isfinite(neg), 1.0 / (1e-6 - neg), 0.0)  # 1e-6 m: a source at the point dominates
     w = w / jnp.maximum(jnp.sum(w, axis=-1, keepdims=True), 1e-12)
-    near = jax.vmap(lambda f, i: f[i])(source_features, idx)  # (B, M, k, C)
+    near = _take(source_features, idx)  # (B, M, k, C)
     return jnp.sum(w[..., None] * near, axis=2)
 
 
@@ -239,11 +244,6 @@ def ball_moments(rel: jax.Array, ok: jax.Array) -> jax.Array:
     cov = jnp.einsum("bmki,bmkj->bmij", d, d) / count[..., None]
     i, j = jnp.array([0, 1, 2, 0, 0, 1]), jnp.array([0, 1, 2, 1, 2, 2])
     return jnp.concatenate([mean, cov[..., i, j]], axis=-1)
-
-
-def _take(values: jax.Array, idx: jax.Array) -> jax.Array:
-    """Per-cloud gather: values (B, N, ...) at idx (B, ...) -> (B, ..., ...)."""
-    return jax.vmap(lambda v, i: v[i])(values, idx)
 
 
 class PointNet2(nn.Module):
@@ -295,7 +295,8 @@ class PointNet2(nn.Module):
             h = nn.relu(nn.LayerNorm(name=f"fc{i}_norm")(nn.Dense(w, name=f"fc{i}")(h)))
         if centres:
             xyz1 = _take(xyz, g.centres1)
-            rel1 = (_take(xyz, g.balls1) - xyz1[:, :, None, :]) / cfg.sa1.radius  # metres -> ball radii
+            # The grouped relative xyz, in ball radii: `normalise` scaled them so already, else they are in metres.
+            rel1 = g1[..., :3] / (1.0 if cfg.normalise else cfg.sa1.radius)
             context = interpolate_features(xyz1, _take(xyz1, g.centres2), f2, v2)
             return h, Centres(xyz1, f1, v1, context, ball_moments(rel1, g.ok1))
         return h
