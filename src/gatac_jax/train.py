@@ -37,6 +37,8 @@ def parse_args(argv: list[str]) -> tuple[argparse.Namespace, TrainConfig]:
     p.add_argument("--algo", choices=ALGOS, default=d.algo, help="bc, ddpg (GA-DDPG) or tac (GA-TAC; default)")
     p.add_argument("--q", type=float, default=d.q, help=f"Tsallis entropic index, tac only (default {d.q})")
     p.add_argument("--alpha", type=float, default=d.alpha, help=f"entropy weight, tac only (default {d.alpha})")
+    p.add_argument("--max-std", type=float, help="upper bound of the policy's std before the tanh, tac only "
+                                                 "(default: TAC's, e^2)")
     p.add_argument("--lam", type=float, default=d.lam, help=f"BC weight; RL gets 1 - lam (default {d.lam})")
     p.add_argument("--aux-weight", type=float, help="goal-aux loss weight (default: cpu 0.1, paper 1 as GA-DDPG)")
     p.add_argument("--encoder-lr", type=float, help="Adam learning rate of the PointNet++ encoders (default: cpu "
@@ -136,7 +138,8 @@ def parse_args(argv: list[str]) -> tuple[argparse.Namespace, TrainConfig]:
     args = p.parse_args(argv)
     try:
         config = with_preset(
-            args.preset, algo=args.algo, q=args.q, alpha=args.alpha, lam=args.lam, seed=args.seed,
+            args.preset, algo=args.algo, q=args.q, alpha=args.alpha, lam=args.lam, max_std=args.max_std,
+            seed=args.seed,
             aux_weight=args.aux_weight, normalise=args.normalise, augment=args.augment,
             aux_symmetric=args.aux_symmetric, goal_conditioned=args.goal_conditioned,
             goal_set_margin=args.goal_set_margin, teacher_forcing=args.teacher_forcing,

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from gatac_jax.learn import agent
+from gatac_jax.learn.networks import ACTION_SCALE
 from gatac_jax.training.config import with_preset
 from gatac_jax.training.trainer import make_act
 
@@ -55,3 +56,18 @@ def test_bc_never_explores(setup):
     mean_action = actions(with_preset("cpu", algo="bc"), params, obs, deterministic=True)[0]
     for a in actions(with_preset("cpu", algo="bc"), params, obs):
         np.testing.assert_array_equal(a, mean_action)
+
+
+def test_max_std_bounds_the_policy_and_its_exploration(setup):
+    params, obs = setup  # the log-std head is saturated: the policy's std sits at its upper bound
+    spread = {}
+    for max_std in (None, 0.1):
+        config = with_preset("cpu", max_std=max_std)
+        _, log_std, _ = config.agent_config().actor.apply(params, obs["points"], obs["valid"], obs["remaining_steps"])
+        np.testing.assert_allclose(log_std, 2.0 if max_std is None else np.log(max_std), atol=1e-3)
+        mean_action = actions(config, params, obs, deterministic=True)[0]
+        act = make_act(config, params, deterministic=False)
+        samples = np.stack([act(obs, jax.random.PRNGKey(k)) for k in range(32)])
+        spread[max_std] = np.max(np.abs(samples - mean_action) / np.asarray(ACTION_SCALE))
+    # |tanh(z) - tanh(mean)| <= |z - mean|, which 32 x 18 draws of std 0.1 keep below 5 std
+    assert spread[0.1] < 0.5 < spread[None]

@@ -1,5 +1,7 @@
 """TrainConfig: presets, derived counts, the checkpoint round trip and the resume comparison (no compilation)."""
 
+import math
+
 import jax.numpy as jnp
 import pytest
 
@@ -110,3 +112,15 @@ def test_the_dense_head_reaches_the_actor_and_the_loss_and_older_checkpoints_hav
                                    if k not in ("dense_radius", "dense_weight", "dense_context", "dense_moments")})
     assert older.dense_radius == 0.0 and not older.agent_config().actor.dense_goals
     assert not (older.dense_context or older.dense_moments)
+
+
+def test_max_std_reaches_the_actor_and_older_runs_keep_tacs_bound():
+    assert with_preset("cpu").agent_config().actor.log_std_max == 2.0  # TAC's LOG_STD_MAX
+    mine = with_preset("cpu", max_std=0.2)
+    assert abs(mine.agent_config().actor.log_std_max - math.log(0.2)) < 1e-12
+    assert TrainConfig.from_dict(mine.to_dict()) == mine
+    older = TrainConfig.from_dict({k: v for k, v in mine.to_dict().items() if k != "max_std"})
+    assert older.max_std is None and older.agent_config().actor.log_std_max == 2.0
+    for bad in (0.0, -1.0, 8.0):
+        with pytest.raises(ValueError, match="max-std"):
+            with_preset("cpu", max_std=bad)

@@ -112,6 +112,10 @@ class Actor(nn.Module):
     # moments (`Centres.moments`, the local surface orientation). Changes beyond Contact-GraspNet's layout.
     dense_context: bool = False
     dense_moments: bool = False
+    # The upper end of log_std's range (TAC's LOG_STD_MAX, 2, unless `AgentConfig.max_std` lowers it). With the
+    # sparse reward the critic hardly pulls the std down, so the entropy term drives it to the squashed
+    # Gaussian's near-uniform maximum (std ~0.8) whatever this bound, unless it lies below that.
+    log_std_max: float = LOG_STD_MAX
 
     @nn.compact
     def __call__(self, xyz, valid, remaining, groups: Groups | None = None, goal_in: jax.Array | None = None):
@@ -136,7 +140,7 @@ class Actor(nn.Module):
             action_in = jnp.concatenate([h, _mlp(g_in, self.hidden, "goal_cond")], axis=-1)
         mean = nn.Dense(ACTION_DIM, kernel_init=_xavier, name="mean")(action_in)
         t = jnp.tanh(nn.Dense(ACTION_DIM, kernel_init=_xavier, name="log_std")(h))
-        log_std = LOG_STD_MIN + 0.5 * (LOG_STD_MAX - LOG_STD_MIN) * (t + 1.0)
+        log_std = LOG_STD_MIN + 0.5 * (self.log_std_max - LOG_STD_MIN) * (t + 1.0)
         return mean, log_std, goal
 
     def _dense(self, feat: jax.Array, centres: Centres) -> tuple[jax.Array, jax.Array]:

@@ -18,6 +18,7 @@ from gatac_jax.config import EnvConfig
 from gatac_jax.learn.agent import AgentConfig
 from gatac_jax.learn.augment import MODES as AUGMENT_MODES
 from gatac_jax.learn.losses import Hyper, LossConfig
+from gatac_jax.learn.networks import LOG_STD_MAX, LOG_STD_MIN
 from gatac_jax.learn.pointnet2 import PRESETS
 from gatac_jax.sim.camera import parse_camera
 
@@ -56,7 +57,7 @@ FIELDS_ADDED_LATER: dict[str, Any] = {"trigger_z": [0.06, 0.11], "normalise": Fa
                                        "expert_follow_margin": 0.0, "policy_goals": "expert",
                                        "explore": True, "goal_set_margin": 0.0, "teacher_forcing": False,
                                        "store_objects": False, "dense_radius": 0.0, "dense_weight": 1.0,
-                                       "dense_context": False, "dense_moments": False}
+                                       "dense_context": False, "dense_moments": False, "max_std": None}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -68,6 +69,10 @@ class TrainConfig:
     # near-uniform exploration that never succeeded), so the default here is 0.01.
     alpha: float = 0.01
     lam: float = 0.9  # BC weight; the RL term gets 1 - lam (GA-DDPG: 1 - mix_policy_ratio 0.1)
+    # Upper bound of GA-TAC's policy std before the tanh (None: TAC's, e^2). The critic of the sparse reward hardly
+    # pulls the std down, so the entropy term holds it at the bound or at the squashed Gaussian's near-uniform
+    # maximum (std ~0.8), whichever is lower (`Actor.log_std_max`).
+    max_std: float | None = None
     # Goal-aux weight (GA-DDPG: 1) and Adam learning rates of the encoders and the MLP heads (GA-DDPG: 1e-3, 3e-4).
     # The cpu preset uses 0.1, 3e-3 and 9e-4: offline BC on the expert buffer of a default run (15k rows, 3000
     # updates) reached a held-out point-matching loss of 1.78 cm with them and ~2.0 cm with GA-DDPG's values; the
@@ -163,6 +168,8 @@ class TrainConfig:
         need(self.preset in PRESETS, f"preset must be one of {sorted(PRESETS)}; got {self.preset!r}")
         need(self.q > 0, f"q must be > 0, got {self.q}")
         need(self.alpha >= 0, f"alpha must be >= 0, got {self.alpha}")
+        need(self.max_std is None or math.exp(LOG_STD_MIN) < self.max_std <= math.exp(LOG_STD_MAX),
+             f"max-std must be in (e^{LOG_STD_MIN:g}, e^{LOG_STD_MAX:g}], got {self.max_std}")
         need(0.0 <= self.lam <= 1.0, f"lam must be in [0, 1], got {self.lam}")
         need(self.aux_weight >= 0, f"aux-weight must be >= 0, got {self.aux_weight}")
         need(self.encoder_lr > 0 and self.head_lr > 0, "encoder-lr and head-lr must be > 0")
@@ -237,7 +244,8 @@ class TrainConfig:
                                                                dense_weight=self.dense_weight),
                            encoder_lr=self.encoder_lr, head_lr=self.head_lr, normalise=self.normalise,
                            augment=self.augment, goal_conditioned=self.goal_conditioned,
-                           dense_context=self.dense_context, dense_moments=self.dense_moments)
+                           dense_context=self.dense_context, dense_moments=self.dense_moments,
+                           max_std=self.max_std)
 
     def hyper(self) -> Hyper:
         import jax.numpy as jnp
