@@ -44,6 +44,11 @@ def parse_args(argv: list[str]) -> tuple[argparse.Namespace, TrainConfig]:
     p.add_argument("--encoder-lr", type=float, help="Adam learning rate of the PointNet++ encoders (default: cpu "
                                                     "3e-3, paper 1e-3)")
     p.add_argument("--head-lr", type=float, help="AdamW learning rate of the MLP heads (default: cpu 9e-4, paper 3e-4)")
+    p.add_argument("--tau", type=float, help=f"Polyak rate of the actor and Q1 target heads (default {d.tau}, "
+                                             "GA-DDPG's)")
+    p.add_argument("--hard-update-interval", type=int,
+                   help=f"updates between copies of the Q2 head to its target (default {d.hard_update_interval}, "
+                        "GA-DDPG's)")
     p.add_argument("--normalise", action=argparse.BooleanOptionalAction, default=None,
                    help="scale-free encoder inputs: ball xyz / radius, cloud xyz about its centroid / 0.1 m, "
                         "goals about the centroid (default on; beyond GA-DDPG)")
@@ -145,7 +150,8 @@ def parse_args(argv: list[str]) -> tuple[argparse.Namespace, TrainConfig]:
             goal_set_margin=args.goal_set_margin, teacher_forcing=args.teacher_forcing,
             dense_radius=args.dense_radius, dense_weight=args.dense_weight, dense_context=args.dense_context,
             dense_moments=args.dense_moments,
-            encoder_lr=args.encoder_lr, head_lr=args.head_lr,
+            encoder_lr=args.encoder_lr, head_lr=args.head_lr, tau=args.tau,
+            hard_update_interval=args.hard_update_interval,
             num_envs=args.num_envs, updates=args.updates, batch_size=args.batch_size,
             updates_per_episode=args.updates_per_episode, replay_capacity=args.replay_capacity,
             store_groups=args.store_groups, expert_ratio=args.expert_ratio,

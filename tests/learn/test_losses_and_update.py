@@ -186,3 +186,18 @@ def test_stored_grouping_round_trips_through_replay_and_gives_the_same_update(co
     jax.tree.map(lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6), with_groups.actor_params,
                  without.actor_params)
     assert replay.transition_bytes(1024, encoder) - replay.transition_bytes(1024) == 2 * 1200
+
+
+@pytest.mark.parametrize("tau, interval", [(1e-4, 3000), (0.25, 4)])
+def test_targets_follow_at_tau_and_the_q2_head_is_copied_every_interval(tau, interval):
+    config = agent.AgentConfig(tau=tau, hard_update_interval=interval)
+    zeros, ones = {"kernel": jnp.zeros(3)}, {"kernel": jnp.ones(3)}
+    state = agent.TrainState(actor_params=None, critic_params=None, actor_target={"params": {"mean": zeros}},
+                             critic_target={"params": {"q1_0": zeros, "q2_0": zeros}}, actor_opt=None,
+                             critic_opt=None, step=jnp.zeros((), jnp.int32))
+    for step, copied in ((interval - 1, False), (interval, True)):
+        actor, critic = agent._update_targets(config, state, {"params": {"mean": ones}},
+                                              {"params": {"q1_0": ones, "q2_0": ones}}, jnp.asarray(step))
+        np.testing.assert_allclose(actor["params"]["mean"]["kernel"], tau)  # t + tau (o - t), t = 0, o = 1
+        np.testing.assert_allclose(critic["params"]["q1_0"]["kernel"], tau)
+        np.testing.assert_allclose(critic["params"]["q2_0"]["kernel"], 1.0 if copied else 0.0)

@@ -124,3 +124,16 @@ def test_max_std_reaches_the_actor_and_older_runs_keep_tacs_bound():
     for bad in (0.0, -1.0, 8.0):
         with pytest.raises(ValueError, match="max-std"):
             with_preset("cpu", max_std=bad)
+
+
+def test_target_rates_reach_the_agent_and_older_runs_keep_ga_ddpgs():
+    default = with_preset("cpu").agent_config()
+    mine = with_preset("cpu", tau=2e-3, hard_update_interval=250)
+    assert (mine.agent_config().tau, mine.agent_config().hard_update_interval) == (2e-3, 250)
+    older = TrainConfig.from_dict({k: v for k, v in mine.to_dict().items()
+                                   if k not in ("tau", "hard_update_interval")})
+    assert (older.tau, older.hard_update_interval) == (1e-4, 3000)  # GA-DDPG's, which every earlier run used
+    assert default.tau > 0 and default.hard_update_interval >= 1
+    for bad in ({"tau": 0.0}, {"tau": 1.5}, {"hard_update_interval": 0}):
+        with pytest.raises(ValueError, match="tau|hard-update-interval"):
+            with_preset("cpu", **bad)

@@ -57,7 +57,8 @@ FIELDS_ADDED_LATER: dict[str, Any] = {"trigger_z": [0.06, 0.11], "normalise": Fa
                                        "expert_follow_margin": 0.0, "policy_goals": "expert",
                                        "explore": True, "goal_set_margin": 0.0, "teacher_forcing": False,
                                        "store_objects": False, "dense_radius": 0.0, "dense_weight": 1.0,
-                                       "dense_context": False, "dense_moments": False, "max_std": None}
+                                       "dense_context": False, "dense_moments": False, "max_std": None,
+                                       "tau": 1e-4, "hard_update_interval": 3000}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -80,6 +81,10 @@ class TrainConfig:
     aux_weight: float = 0.1
     encoder_lr: float = 3e-3
     head_lr: float = 9e-4
+    # Target networks (GA-DDPG: the actor and Q1 heads Polyak-averaged with tau 1e-4 every update, the Q2 head copied
+    # every 3000 updates, over 80k updates: ~8 time constants and ~27 copies per run).
+    tau: float = 1e-4
+    hard_update_interval: int = 3000
     # Learner changes beyond GA-DDPG, for every algorithm (docs/results.md measures them): scale-free encoder
     # inputs (`PointNetConfig.normalise`), mirror augmentation of the batches (`learn/augment.py`), and goal-aux
     # losses blind to a grasp's half turn about its approach axis (`LossConfig.aux_symmetric`), and an action head
@@ -173,8 +178,9 @@ class TrainConfig:
         need(0.0 <= self.lam <= 1.0, f"lam must be in [0, 1], got {self.lam}")
         need(self.aux_weight >= 0, f"aux-weight must be >= 0, got {self.aux_weight}")
         need(self.encoder_lr > 0 and self.head_lr > 0, "encoder-lr and head-lr must be > 0")
+        need(0.0 < self.tau <= 1.0, f"tau must be in (0, 1], got {self.tau}")
         for name in ("num_envs", "batch_size", "updates", "replay_capacity", "horizon", "eval_episodes",
-                     "object_count", "checkpoint_every"):
+                     "hard_update_interval", "object_count", "checkpoint_every"):
             need(getattr(self, name) >= 1, f"--{name.replace('_', '-')} must be >= 1, got {getattr(self, name)}")
         need(self.updates_per_episode > 0, f"updates-per-episode must be > 0, got {self.updates_per_episode}")
         need(self.eval_every >= 0 and self.warmup_iterations >= 0, "eval-every and warmup must be >= 0")
@@ -245,7 +251,7 @@ class TrainConfig:
                            encoder_lr=self.encoder_lr, head_lr=self.head_lr, normalise=self.normalise,
                            augment=self.augment, goal_conditioned=self.goal_conditioned,
                            dense_context=self.dense_context, dense_moments=self.dense_moments,
-                           max_std=self.max_std)
+                           max_std=self.max_std, tau=self.tau, hard_update_interval=self.hard_update_interval)
 
     def hyper(self) -> Hyper:
         import jax.numpy as jnp
