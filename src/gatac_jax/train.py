@@ -39,6 +39,9 @@ def parse_args(argv: list[str]) -> tuple[argparse.Namespace, TrainConfig]:
     p.add_argument("--alpha", type=float, default=d.alpha, help=f"entropy weight, tac only (default {d.alpha})")
     p.add_argument("--max-std", type=float, help="upper bound of the policy's std before the tanh, tac only "
                                                  "(default: TAC's, e^2)")
+    p.add_argument("--entropy-in-target", action=argparse.BooleanOptionalAction, default=None,
+                   help="tac: the critic target carries the entropy term (default; TAC's soft target); "
+                        "--no-entropy-in-target: reward-only, the paper's Eq. (7) as printed")
     p.add_argument("--lam", type=float, default=d.lam, help=f"BC weight; RL gets 1 - lam (default {d.lam})")
     p.add_argument("--aux-weight", type=float, help="goal-aux loss weight (default: cpu 0.1, paper 1 as GA-DDPG)")
     p.add_argument("--encoder-lr", type=float, help="Adam learning rate of the PointNet++ encoders (default: cpu "
@@ -144,6 +147,7 @@ def parse_args(argv: list[str]) -> tuple[argparse.Namespace, TrainConfig]:
     try:
         config = with_preset(
             args.preset, algo=args.algo, q=args.q, alpha=args.alpha, lam=args.lam, max_std=args.max_std,
+            entropy_in_target=args.entropy_in_target,
             seed=args.seed,
             aux_weight=args.aux_weight, normalise=args.normalise, augment=args.augment,
             aux_symmetric=args.aux_symmetric, goal_conditioned=args.goal_conditioned,

@@ -4,7 +4,8 @@
 - `ddpg`: GA-DDPG. actor = lam*BC + (1-lam)*(-min Q(s, mean)) + w*aux; critic target
           y = r + gamma (1-d) min Q'(s', pi'(s') + eps), eps zero-mean, clipped (GA-DDPG's is biased negative: not copied).
 - `tac`:  GA-TAC. The RL term becomes alpha*LNQ(s, a~) - min Q(s, a~) on a reparameterised sample a~, and the target
-          y = r + gamma (1-d) [min Q'(s', a~') - alpha*LNQ(s', a~')] with a~' ~ pi(.|s') (`tac.md` §6.3).
+          y = r + gamma (1-d) [min Q'(s', a~') - alpha*LNQ(s', a~')] with a~' ~ pi(.|s') (`tac.md` §6.3), or without
+          the entropy term (`LossConfig.entropy_in_target`, the paper's Eq. (7) as printed).
 q, alpha and lam are traced arrays (`Hyper`), so the update vmaps over a population; the algorithm is static.
 The RL term of the actor is applied every `policy_delay`-th update (TD3); BC and aux every update. The goal-aux
 weight w is `LossConfig.aux_weight` (GA-DDPG: 1).
@@ -77,6 +78,10 @@ class LossConfig:
     # trains on every row. Needs the batch's `goal_set_points`.
     dense_radius: float = 0.0
     dense_weight: float = 1.0  # weight of the dense loss in the actor's loss
+    # tac: the critic target carries the entropy term, -alpha*LNQ(s', a~') (TAC's soft target, `tac.md` §6.3);
+    # False: y = r + gamma (1-d) min Q'(s', a~'), the paper's Eq. (7) as printed, so Q estimates the reward alone
+    # and the entropy acts in the actor's loss only.
+    entropy_in_target: bool = True
 
     def __post_init__(self):
         if self.algo not in ("bc", "ddpg", "tac"):
@@ -268,7 +273,9 @@ def critic_loss(critic_params, critic_target, actor_params, actor_target, batch,
         z, next_action = sample_action(out, key)
         tq1, tq2, _ = critic_apply(target, *next_obs, next_action, groups=next_groups)
         lnq = tsallis.lnq_per_dimension(z, out[0], out[1], hyper.q)
-        next_value = jnp.minimum(tq1, tq2) - hyper.alpha * lnq
+        next_value = jnp.minimum(tq1, tq2)
+        if config.entropy_in_target:
+            next_value = next_value - hyper.alpha * lnq
         metrics["next_lnq"] = jnp.mean(lnq)
     y = jax.lax.stop_gradient(batch["reward"] + config.gamma * (1.0 - batch["terminal"]) * next_value)
     td_mask = ~batch["dart"]

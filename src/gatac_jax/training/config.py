@@ -58,7 +58,8 @@ FIELDS_ADDED_LATER: dict[str, Any] = {"trigger_z": [0.06, 0.11], "normalise": Fa
                                        "explore": True, "goal_set_margin": 0.0, "teacher_forcing": False,
                                        "store_objects": False, "dense_radius": 0.0, "dense_weight": 1.0,
                                        "dense_context": False, "dense_moments": False, "max_std": None,
-                                       "tau": 1e-4, "hard_update_interval": 3000}
+                                       "tau": 1e-4, "hard_update_interval": 3000,
+                                       "entropy_in_target": True}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -74,6 +75,9 @@ class TrainConfig:
     # pulls the std down, so the entropy term holds it at the bound or at the squashed Gaussian's near-uniform
     # maximum (std ~0.8), whichever is lower (`Actor.log_std_max`).
     max_std: float | None = None
+    # The critic target carries the entropy term (TAC's soft target); False: the paper's Eq. (7) as printed, whose
+    # target is reward-only (`LossConfig.entropy_in_target`).
+    entropy_in_target: bool = True
     # Goal-aux weight (GA-DDPG: 1) and Adam learning rates of the encoders and the MLP heads (GA-DDPG: 1e-3, 3e-4).
     # The cpu preset uses 0.1, 3e-3 and 9e-4: offline BC on the expert buffer of a default run (15k rows, 3000
     # updates) reached a held-out point-matching loss of 1.78 cm with them and ~2.0 cm with GA-DDPG's values; the
@@ -247,7 +251,8 @@ class TrainConfig:
                                                                goal_set_margin=self.goal_set_margin,
                                                                teacher_forcing=self.teacher_forcing,
                                                                dense_radius=self.dense_radius,
-                                                               dense_weight=self.dense_weight),
+                                                               dense_weight=self.dense_weight,
+                                                               entropy_in_target=self.entropy_in_target),
                            encoder_lr=self.encoder_lr, head_lr=self.head_lr, normalise=self.normalise,
                            augment=self.augment, goal_conditioned=self.goal_conditioned,
                            dense_context=self.dense_context, dense_moments=self.dense_moments,
