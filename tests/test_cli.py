@@ -69,6 +69,46 @@ def test_entry_points_reject_bad_arguments(main, argv, message, capsys):
     assert message in capsys.readouterr().err
 
 
+@pytest.mark.parametrize("argv, message", [
+    (["--q", "inf"], "q must be finite"),
+    (["--alpha", "inf"], "alpha must be finite"),
+    (["--updates-per-episode", "inf"], "updates-per-episode must be finite"),
+    (["--lam", "nan"], "lam must be finite"),
+    (["--max-std", "inf"], "max-std must be finite"),
+    (["--trigger-z", "0.06", "inf"], "trigger-z must be finite"),
+    (["--objects", "x.obj", "--scale", "inf"], "scale must be finite"),
+    (["--encoder-lr", "inf"], "encoder-lr must be finite"),
+])
+def test_train_rejects_non_finite_values_before_writing_anything(argv, message, tmp_path, monkeypatch, capsys):
+    # inf --updates-per-episode used to raise OverflowError after <out>/config.json was written. Training is
+    # stubbed out, so a value that gets through fails this test at once instead of starting a run.
+    def started(*args):
+        raise AssertionError("training started")
+
+    monkeypatch.setattr(train, "_train", started)
+    out = tmp_path / "run"
+    with pytest.raises(SystemExit) as exc:
+        train.main(argv + ["--out", str(out)])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert message in err.splitlines()[-1] and err.splitlines()[-1].startswith("python -m gatac_jax.train: error: ")
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("main, argv, message", [
+    (evaluate.main, ["--checkpoint", "x", "--scale", "inf"], "--scale must be a positive finite number"),
+    (evaluate.main, ["--checkpoint", "x", "--scale", "nan"], "--scale must be a positive finite number"),
+    # --camera 5 makes the old code stop at once (exit 2 without SystemExit) instead of running the gate.
+    (_gate_main, ["--objects", "ycb", "--scale", "inf", "--camera", "5"], "--scale must be a positive finite"),
+    (_gate_main, ["--trigger", "--trigger-z", "0.06", "inf", "--camera", "5"], "--trigger-z needs finite"),
+])
+def test_evaluate_and_the_gate_reject_non_finite_values(main, argv, message, capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(argv)
+    assert exc.value.code == 2
+    assert message in capsys.readouterr().err
+
+
 def test_expert_gate_reports_a_bad_mesh_or_camera_in_one_line(tmp_path, capsys):
     from gatac_jax.expert import __main__ as gate
 

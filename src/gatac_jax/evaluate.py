@@ -14,6 +14,7 @@ import csv
 import dataclasses
 import functools
 import json
+import math
 import sys
 from pathlib import Path
 
@@ -43,6 +44,8 @@ def parse_args(argv):
         value = getattr(args, name)
         if value is not None and value < 1:
             p.error(f"--{name.replace('_', '-')} must be >= 1")
+    if args.scale is not None and not (math.isfinite(args.scale) and args.scale > 0):
+        p.error(f"--scale must be a positive finite number, got {args.scale}")
     return args
 
 

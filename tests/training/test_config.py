@@ -1,5 +1,6 @@
 """TrainConfig: presets, derived counts, the checkpoint round trip and the resume comparison (no compilation)."""
 
+import dataclasses
 import math
 
 import jax.numpy as jnp
@@ -124,3 +125,31 @@ def test_max_std_reaches_the_actor_and_older_runs_keep_tacs_bound():
     for bad in (0.0, -1.0, 8.0):
         with pytest.raises(ValueError, match="max-std"):
             with_preset("cpu", max_std=bad)
+
+
+FLOAT_FIELDS = [f.name for f in dataclasses.fields(TrainConfig) if "float" in f.type]
+
+
+@pytest.mark.parametrize("bad", [math.inf, -math.inf, math.nan])
+@pytest.mark.parametrize("name", FLOAT_FIELDS)
+def test_every_float_field_must_be_finite(name, bad):
+    # Every float field, whatever its other checks (several are one-sided, e.g. q > 0, and pass inf). The list
+    # comes from the dataclass, so a float field added later is covered too.
+    value = (0.06, bad) if name == "trigger_z" else bad
+    with pytest.raises(ValueError, match=f"{name.replace('_', '-')} must be finite"):
+        with_preset("cpu", **{name: value})
+    stored = {**with_preset("cpu").to_dict(), name: list(value) if name == "trigger_z" else value}
+    with pytest.raises(ValueError, match="must be finite"):  # a config.json or checkpoint holding one
+        TrainConfig.from_dict(stored)
+
+
+def test_float_fields_are_found():
+    assert {"q", "alpha", "lam", "updates_per_episode", "scale", "trigger_z", "explore_noise"} <= set(FLOAT_FIELDS)
+
+
+def test_scale_and_the_exploration_noise_must_not_be_negative():
+    for name, bad, message in (("scale", 0.0, "scale must be > 0"), ("scale", -1.0, "scale must be > 0"),
+                               ("explore_noise", -0.1, "explore-noise"), ("explore_noise_clip", -0.1, "explore-noise")):
+        with pytest.raises(ValueError, match=message):
+            with_preset("cpu", **{name: bad})
+    assert with_preset("cpu", scale=0.001).scale == 0.001

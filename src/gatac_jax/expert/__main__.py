@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import math
 import sys
 import time
 
@@ -40,8 +41,11 @@ def parse_args(argv):
         p.error("--num-envs must be >= 1")
     if (args.trigger_min_points is not None or args.trigger_z is not None) and not args.trigger:
         p.error("--trigger-min-points and --trigger-z need --trigger")
-    if args.trigger_z is not None and not 0.0 <= args.trigger_z[0] < args.trigger_z[1]:
-        p.error("--trigger-z needs 0 <= MIN < MAX")
+    low_high = args.trigger_z
+    if low_high is not None and not (math.isfinite(low_high[1]) and 0.0 <= low_high[0] < low_high[1]):
+        p.error("--trigger-z needs finite 0 <= MIN < MAX")
+    if args.scale is not None and not (math.isfinite(args.scale) and args.scale > 0):
+        p.error(f"--scale must be a positive finite number, got {args.scale}")
     return args
 
 

@@ -164,6 +164,12 @@ class TrainConfig:
             if not ok:
                 raise ValueError(message)
 
+        # First, so that no later check sees an inf or a NaN: one-sided checks (q > 0) let inf through, and inf
+        # updates-per-episode only failed (OverflowError) once the run folder had been written.
+        for field in dataclasses.fields(self):
+            value = getattr(self, field.name)
+            floats = [v for v in (value if isinstance(value, tuple) else (value,)) if isinstance(v, float)]
+            need(all(math.isfinite(v) for v in floats), f"{field.name.replace('_', '-')} must be finite, got {value}")
         need(self.algo in ALGOS, f"algo must be one of {', '.join(ALGOS)}; got {self.algo!r}")
         need(self.preset in PRESETS, f"preset must be one of {sorted(PRESETS)}; got {self.preset!r}")
         need(self.q > 0, f"q must be > 0, got {self.q}")
@@ -182,6 +188,9 @@ class TrainConfig:
              "expert-ratio and dagger-prob must be in [0, 1]")
         need(self.expert_init_max is None or self.expert_init_max >= 0, "expert-init-max must be >= 0")
         need(self.replan_candidates >= 0, f"replan-candidates must be >= 0, got {self.replan_candidates}")
+        need(self.scale is None or self.scale > 0, f"scale must be > 0, got {self.scale}")
+        need(self.explore_noise >= 0 and self.explore_noise_clip >= 0,
+             "explore-noise and explore-noise-clip must be >= 0")
         need(self.expert_follow_margin >= 0,
              f"expert-follow-margin must be >= 0, got {self.expert_follow_margin}")
         need(len(self.dagger_steps) == 2 and 0 <= self.dagger_steps[0] <= self.dagger_steps[1],
