@@ -109,6 +109,19 @@ def test_evaluate_and_the_gate_reject_non_finite_values(main, argv, message, cap
     assert message in capsys.readouterr().err
 
 
+@pytest.mark.parametrize("main, argv", [
+    (train.main, ["--objects", "ycbb"]),
+    (train.main, ["--eval-objects", "ycbb"]),
+    (evaluate.main, ["--checkpoint", "x", "--objects", "ycbb"]),
+    (_gate_main, ["--objects", "ycbb"]),
+])
+def test_a_misspelt_object_set_is_named_as_such_in_one_line(main, argv, tmp_path, capsys):
+    out = tmp_path / "run"
+    assert main(argv + (["--out", str(out)] if main is train.main else [])) == 2
+    assert capsys.readouterr().err == "error: objects 'ycbb': not train, ycb or an existing mesh file or folder\n"
+    assert not out.exists()
+
+
 def test_expert_gate_reports_a_bad_mesh_or_camera_in_one_line(tmp_path, capsys):
     from gatac_jax.expert import __main__ as gate
 

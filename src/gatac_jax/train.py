@@ -115,7 +115,8 @@ def parse_args(argv: list[str]) -> tuple[argparse.Namespace, TrainConfig]:
                         f"on every row) (default {d.policy_goals})")
     p.add_argument("--objects", default=d.objects, help="train (procedural shapes; default), ycb, or a mesh "
                                                         "file / folder (needs --scale)")
-    p.add_argument("--scale", type=float, default=None, help="mesh units -> metres, for mesh paths")
+    p.add_argument("--scale", type=float, default=None,
+                   help="mesh units -> metres, for mesh paths (of --objects and --eval-objects)")
     p.add_argument("--object-count", type=int, default=d.object_count,
                    help=f"procedural training shapes (default {d.object_count})")
     p.add_argument("--eval-objects", default=d.eval_objects, help="objects of the periodic evaluation (default ycb)")
@@ -239,7 +240,7 @@ def _load_objects(config: TrainConfig):
     lib = library.load(config.objects, config.scale, count=config.object_count)
     if config.eval_every == 0 or config.eval_objects == config.objects:
         return lib, None  # evaluation (if any) on the training objects
-    return lib, library.object_set(config.eval_objects, None, count=config.object_count)
+    return lib, library.object_set(config.eval_objects, config.scale, count=config.object_count)
 
 
 def _train(args, config: TrainConfig, run_dir: Path, start_progress: dict) -> int:

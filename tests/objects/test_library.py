@@ -140,6 +140,15 @@ def test_missing_path_and_unknown_suffix_are_refused(tmp_path):
         library.object_set(str(tmp_path), scale=None)
 
 
+@pytest.mark.parametrize("scale", [None, 1.0])
+def test_an_unknown_object_set_name_is_not_called_a_mesh_without_scale(tmp_path, scale):
+    # "ycbb" used to get "a mesh path needs an explicit scale", which sent the user after the wrong mistake.
+    name = str(tmp_path / "ycbb") if scale else "ycbb"
+    with pytest.raises(ValueError, match="not train, ycb or an existing mesh file or folder") as err:
+        library.object_set(name, scale)
+    assert name in str(err.value) and "scale" not in str(err.value)
+
+
 def test_cache_builds_once_and_survives_a_corrupt_file(tmp_path, monkeypatch):
     monkeypatch.setenv("GATAC_JAX_CACHE", str(tmp_path))
     calls = []

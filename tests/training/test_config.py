@@ -153,3 +153,20 @@ def test_scale_and_the_exploration_noise_must_not_be_negative():
         with pytest.raises(ValueError, match=message):
             with_preset("cpu", **{name: bad})
     assert with_preset("cpu", scale=0.001).scale == 0.001
+
+
+def test_eval_objects_from_a_mesh_path_use_the_runs_scale(tmp_path, monkeypatch):
+    # `--eval-objects MESH` always failed: the eval set was loaded with scale None. Loading the training objects
+    # (and their grasps) is stubbed out; only the eval set is imported, into a fresh cache.
+    import trimesh
+
+    from gatac_jax import train
+    from gatac_jax.objects import library
+
+    monkeypatch.setenv("GATAC_JAX_CACHE", str(tmp_path / "cache"))
+    monkeypatch.setattr(library, "load", lambda *args, **kwargs: "training objects")
+    mesh = tmp_path / "mug.obj"
+    trimesh.creation.box(extents=[50.0, 60.0, 80.0]).export(str(mesh))  # mm
+    config = with_preset("cpu", objects="ycb", eval_objects=str(mesh), scale=0.001)
+    lib, eval_objects = train._load_objects(config)
+    assert lib == "training objects" and [o.name for o in eval_objects] == ["mug"]

@@ -89,6 +89,8 @@ def object_set(name: str, scale: float | None = None, count: int = TRAIN_COUNT, 
         return procedural.generate(count, seed)
     if name == "ycb":
         return ycb.proxies()
+    if not Path(name).exists():  # before the scale: a misspelt "ycb" is not a mesh without --scale
+        raise ValueError(f"objects {name!r}: not train, ycb or an existing mesh file or folder")
     if scale is None:
         raise ValueError(f"objects {name!r}: a mesh path needs an explicit scale to metres (--scale)")
     doc = cached(recipe_key(name, scale, count, seed),

@@ -107,7 +107,7 @@ class TrainConfig:
     seed: int = 0
     preset: str = "cpu"  # encoder size (learn/pointnet2.py) and the defaults in PRESET_DEFAULTS
     objects: str = "train"  # train (procedural shapes), ycb, or a mesh file / folder
-    scale: float | None = None  # mesh units -> m, for mesh paths
+    scale: float | None = None  # mesh units -> m, for mesh paths (of objects and eval_objects)
     object_count: int = 500  # procedural training shapes (objects == "train")
     eval_objects: str = "ycb"
     num_envs: int = 32  # envs per rollout iteration (one episode each)
