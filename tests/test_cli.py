@@ -122,6 +122,32 @@ def test_a_misspelt_object_set_is_named_as_such_in_one_line(main, argv, tmp_path
     assert not out.exists()
 
 
+def test_output_files_in_a_missing_folder_are_refused_before_any_work(tmp_path, capsys):
+    # The gate and bench wrote their --json only after the whole run. --camera 5 / --steps 0 stop the old code at
+    # once, with another message.
+    missing = str(tmp_path / "missing" / "out.json")
+    for main, argv in ((_gate_main, ["--camera", "5"]), (bench.main, ["env", "--steps", "0"]),
+                       (bench.main, ["update", "--steps", "0"])):
+        with pytest.raises(SystemExit) as exc:
+            main(argv + ["--json", missing])
+        assert exc.value.code == 2
+        assert f"argument --json: folder {tmp_path / 'missing'} does not exist" in capsys.readouterr().err
+
+
+def test_train_refuses_an_out_that_is_a_file(tmp_path, monkeypatch, capsys):
+    def started(*args):
+        raise AssertionError("training started")
+
+    monkeypatch.setattr(train, "_train", started)
+    out = tmp_path / "notes.txt"
+    out.write_text("mine\n")
+    with pytest.raises(SystemExit) as exc:
+        train.main(["--out", str(out)])
+    assert exc.value.code == 2
+    assert f"error: --out {out} is a file, not a run folder" in capsys.readouterr().err
+    assert out.read_text() == "mine\n"
+
+
 def test_expert_gate_reports_a_bad_mesh_or_camera_in_one_line(tmp_path, capsys):
     from gatac_jax.expert import __main__ as gate
 

@@ -22,6 +22,7 @@ import time
 import jax
 import jax.numpy as jnp
 
+from gatac_jax.cli import output_file
 from gatac_jax.jax_setup import enable_compilation_cache
 from gatac_jax.sim.camera import parse_camera
 
@@ -180,7 +181,7 @@ def main(argv: list[str] | None = None) -> int:
                        help="comma-separated cameras: none or HxW, e.g. none,56x56,112x112 (default none)")
     env_p.add_argument("--objects", choices=["box", "train", "ycb"], default="box",
                        help="box: one box in every env; train/ycb: a different object per env (default box)")
-    env_p.add_argument("--json", metavar="FILE", help="also write the rows as a JSON list to FILE")
+    env_p.add_argument("--json", type=output_file, metavar="FILE", help="also write the rows as a JSON list to FILE")
     up = sub.add_parser("update", help="learner update throughput")
     up.add_argument("--preset", choices=["cpu", "paper"], default="cpu", help="encoder preset (default cpu)")
     up.add_argument("--batch", type=_parse_batches, default=[256], help="comma-separated batch sizes (default 256)")
@@ -188,7 +189,7 @@ def main(argv: list[str] | None = None) -> int:
     up.add_argument("--steps", type=int, default=20, help="timed updates (default 20)")
     up.add_argument("--store-groups", action=argparse.BooleanOptionalAction, default=None,
                     help="rows carry their stored grouping, as in training (default: cpu yes, paper no)")
-    up.add_argument("--json", metavar="FILE", help="also write the rows as a JSON list to FILE")
+    up.add_argument("--json", type=output_file, metavar="FILE", help="also write the rows as a JSON list to FILE")
     args = parser.parse_args(argv)
     if args.steps < 1:
         parser.error("--steps must be >= 1")

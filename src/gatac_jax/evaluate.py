@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from gatac_jax.cli import output_file
 from gatac_jax.jax_setup import enable_compilation_cache
 
 EVAL_SEED_BASE = 123_456  # GA-DDPG's test-script seed; seed s of --seeds uses EVAL_SEED_BASE + s
@@ -36,9 +37,9 @@ def parse_args(argv):
     p.add_argument("--episodes", type=int, default=30, help="episodes per object and seed (default 30)")
     p.add_argument("--seeds", type=int, default=3, help="evaluation seeds (default 3)")
     p.add_argument("--num-envs", type=int, help="envs per batch (default: the run's --num-envs)")
-    p.add_argument("--json", type=Path, metavar="FILE", help="write the results as JSON")
-    p.add_argument("--csv", type=Path, metavar="FILE", help="write the table as CSV")
-    p.add_argument("--markdown", type=Path, metavar="FILE", help="write the table as markdown")
+    p.add_argument("--json", type=output_file, metavar="FILE", help="write the results as JSON")
+    p.add_argument("--csv", type=output_file, metavar="FILE", help="write the table as CSV")
+    p.add_argument("--markdown", type=output_file, metavar="FILE", help="write the table as markdown")
     args = p.parse_args(argv)
     for name in ("episodes", "seeds", "num_envs"):
         value = getattr(args, name)
@@ -113,10 +114,12 @@ def main(argv=None) -> int:
     enable_compilation_cache()
     from gatac_jax.objects import library
     from gatac_jax.objects.mesh_import import MeshImportError
-    from gatac_jax.training.checkpoint import CheckpointError
+    from gatac_jax.training.checkpoint import CheckpointError, load_config
 
     try:
         objects = library.object_set(args.objects, args.scale)
+        for run_dir in args.checkpoint:  # every run has the checkpoint asked for, before minutes of evaluation
+            load_config(run_dir, args.step)
         results: dict[str, dict] = {}
         for run_dir in args.checkpoint:
             label = _label(run_dir, set(results))

@@ -163,6 +163,8 @@ def parse_args(argv: list[str]) -> tuple[argparse.Namespace, TrainConfig]:
     if args.out is None:
         q = f"-q{config.q:g}" if config.algo == "tac" else ""
         args.out = Path("runs") / f"{config.algo}{q}-seed{config.seed}"
+    if args.out.exists() and not args.out.is_dir():
+        p.error(f"--out {args.out} is a file, not a run folder")
     return args, config
 
 

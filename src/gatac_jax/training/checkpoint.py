@@ -55,11 +55,24 @@ def latest_step(run_dir: str | Path) -> int | None:
         return manager.latest_step()
 
 
+def all_steps(run_dir: str | Path) -> list[int]:
+    """The steps of the checkpoints kept in `run_dir`, ascending."""
+    if not checkpoint_dir(run_dir).is_dir():
+        return []
+    with _manager(run_dir, create=False) as manager:
+        return sorted(manager.all_steps())
+
+
 def _require_step(run_dir: str | Path, step: int | None) -> int:
-    found = latest_step(run_dir)
-    if found is None:
+    """`step`, or the latest if None, after checking that the run keeps it (orbax's own message for a missing one
+    names neither the run's steps nor the cause)."""
+    kept = all_steps(run_dir)
+    if not kept:
         raise CheckpointError(f"no checkpoint in {checkpoint_dir(run_dir)}")
-    return found if step is None else step
+    if step is not None and step not in kept:
+        raise CheckpointError(f"no checkpoint {step} in {checkpoint_dir(run_dir)} "
+                              f"(it keeps {', '.join(map(str, kept))})")
+    return kept[-1] if step is None else step
 
 
 def load_config(run_dir: str | Path, step: int | None = None) -> tuple[TrainConfig, dict[str, Any], int]:

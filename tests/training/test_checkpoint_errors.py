@@ -1,0 +1,56 @@
+"""Checkpoint and output-path errors of the CLIs: one line, exit status 2, before any work (no compilation: the
+checkpoints hold a two-number carry; no run is evaluated)."""
+
+import jax.numpy as jnp
+import pytest
+
+from gatac_jax import evaluate
+from gatac_jax.training import checkpoint
+from gatac_jax.training.config import TrainConfig
+
+
+@pytest.fixture()
+def run(tmp_path):
+    """A run folder keeping checkpoints 10 and 20 of a tiny carry."""
+    path = tmp_path / "run"
+    for step in (10, 20):
+        checkpoint.save(path, step, {"a": jnp.zeros(2)}, TrainConfig(), {"iteration": step})
+    return path
+
+
+def test_a_missing_step_is_named_with_the_steps_the_run_keeps(run, capsys):
+    with pytest.raises(checkpoint.CheckpointError) as err:
+        checkpoint.load_config(run, 7)
+    assert str(err.value) == f"no checkpoint 7 in {run / 'checkpoints'} (it keeps 10, 20)"
+    with pytest.raises(checkpoint.CheckpointError, match="no checkpoint 7 in .* keeps 10, 20"):
+        checkpoint.restore_carry(run, {"a": jnp.zeros(2)}, 7)
+    assert checkpoint.load_config(run, 10)[2] == 10 and checkpoint.load_config(run)[2] == 20
+    assert checkpoint.all_steps(run) == [10, 20]
+    assert evaluate.main(["--checkpoint", str(run), "--step", "7"]) == 2
+    assert capsys.readouterr().err == f"error: no checkpoint 7 in {run / 'checkpoints'} (it keeps 10, 20)\n"
+
+
+def test_evaluate_checks_every_run_before_evaluating_the_first(run, tmp_path, monkeypatch, capsys):
+    def evaluated(*args):
+        raise AssertionError("a run was evaluated before every run was checked")
+
+    monkeypatch.setattr(evaluate, "evaluate_run", evaluated)
+    empty = tmp_path / "empty"
+    assert evaluate.main(["--checkpoint", str(run), str(empty)]) == 2
+    assert capsys.readouterr().err == f"error: no checkpoint in {empty.absolute() / 'checkpoints'}\n"
+
+
+@pytest.mark.parametrize("flag", ["--json", "--csv", "--markdown"])
+def test_evaluate_refuses_an_output_file_in_a_missing_folder_before_writing_any(flag, tmp_path, capsys):
+    # --json into a missing folder used to raise (a traceback) after the markdown table had been written.
+    written = tmp_path / "table.md" if flag != "--markdown" else tmp_path / "table.csv"
+    other = "--markdown" if flag != "--markdown" else "--csv"
+    missing = tmp_path / "missing" / "out"
+    with pytest.raises(SystemExit) as exc:
+        evaluate.main(["--checkpoint", "x", other, str(written), flag, str(missing)])
+    assert exc.value.code == 2
+    assert f"argument {flag}: folder {missing.parent} does not exist" in capsys.readouterr().err
+    assert not written.exists()
+    with pytest.raises(SystemExit):
+        evaluate.main(["--checkpoint", "x", flag, str(tmp_path)])  # a folder, not a file
+    assert f"argument {flag}: {tmp_path} is a folder, not a file" in capsys.readouterr().err
