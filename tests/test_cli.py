@@ -148,6 +148,27 @@ def test_train_refuses_an_out_that_is_a_file(tmp_path, monkeypatch, capsys):
     assert out.read_text() == "mine\n"
 
 
+def test_a_mesh_with_a_nan_vertex_gets_one_line_and_exit_2_from_every_cli(tmp_path, monkeypatch, capsys):
+    import numpy as np
+    import trimesh
+
+    from gatac_jax.objects import library
+
+    def imported(*args, **kwargs):
+        raise AssertionError("the mesh was imported")  # the old code dropped the NaN vertex, filled the hole, went on
+
+    monkeypatch.setenv("GATAC_JAX_CACHE", str(tmp_path / "cache"))
+    monkeypatch.setattr(library, "compute_grasps", imported)
+    box = trimesh.creation.box(extents=[50.0, 60.0, 80.0])
+    mesh = tmp_path / "nan.obj"
+    trimesh.Trimesh(np.where(np.arange(8)[:, None] == 0, np.nan, box.vertices), box.faces, process=False).export(mesh)
+    out = tmp_path / "run"
+    for main, argv in ((train.main, ["--out", str(out)]), (evaluate.main, ["--checkpoint", "x"]), (_gate_main, [])):
+        assert main(argv + ["--objects", str(mesh), "--scale", "0.001"]) == 2
+        assert capsys.readouterr().err == f"error: {mesh}: 1 of 8 vertices are not finite (NaN or inf)\n"
+    assert not out.exists()
+
+
 def test_expert_gate_reports_a_bad_mesh_or_camera_in_one_line(tmp_path, capsys):
     from gatac_jax.expert import __main__ as gate
 

@@ -130,6 +130,51 @@ def test_bad_meshes_get_one_line_errors_naming_the_file(tmp_path, content, scale
     assert str(path) in message and "\n" not in message
 
 
+def _box_mm(drop_faces=(), nan_vertex=None) -> trimesh.Trimesh:
+    """A 50 x 60 x 80 mm box without the faces `drop_faces` (indices of its 12 triangles), with vertex `nan_vertex`
+    set to NaN; unprocessed, so that it is written as given."""
+    box = trimesh.creation.box(extents=[50.0, 60.0, 80.0])
+    vertices = box.vertices.copy()
+    if nan_vertex is not None:
+        vertices[nan_vertex] = np.nan
+    return trimesh.Trimesh(vertices, np.delete(box.faces, list(drop_faces), axis=0), process=False)
+
+
+def test_a_non_finite_vertex_is_reported_not_dropped(tmp_path):
+    # trimesh.load(process=True) silently dropped the NaN vertex and its faces: the finiteness check never saw it
+    # and the mesh came out with a hole (a traceback without networkx).
+    path = _write(_box_mm(nan_vertex=0), tmp_path / "nan.obj")
+    with pytest.raises(MeshImportError) as err:
+        import_object(path, scale=0.001)
+    assert str(err.value) == f"{path}: 1 of 8 vertices are not finite (NaN or inf)"
+
+
+def test_a_small_hole_is_filled_and_a_large_one_is_an_error(tmp_path):
+    obj = import_object(_write(_box_mm(drop_faces=[0]), tmp_path / "hole.obj"), scale=0.001)
+    np.testing.assert_allclose(sorted(surface.extent(obj)), [0.05, 0.06, 0.08], atol=1e-3)
+    obj = import_object(_write(_box_mm(drop_faces=[0, 1]), tmp_path / "open.obj"), scale=0.001)  # a whole side
+    np.testing.assert_allclose(sorted(surface.extent(obj)), [0.05, 0.06, 0.08], atol=1e-3)
+    tube = trimesh.creation.cylinder(radius=20.0, height=60.0, sections=16)
+    tube.update_faces(np.abs(tube.face_normals[:, 2]) < 0.5)  # no caps: two 16-sided holes, too large to fill
+    path = _write(tube, tmp_path / "tube.obj")
+    with pytest.raises(MeshImportError) as err:
+        import_object(path, scale=0.001)
+    assert str(err.value) == f"{path}: not watertight and hole filling could not close it"
+
+
+def test_a_hole_without_networkx_is_a_one_line_error(tmp_path, monkeypatch):
+    from trimesh.exceptions import ExceptionWrapper
+
+    # What trimesh.repair holds in place of networkx when it is not installed.
+    monkeypatch.setattr(trimesh.repair, "nx", ExceptionWrapper(ModuleNotFoundError("No module named 'networkx'",
+                                                                                   name="networkx")))
+    path = _write(_box_mm(drop_faces=[0]), tmp_path / "hole.obj")
+    with pytest.raises(MeshImportError) as err:
+        import_object(path, scale=0.001)
+    assert str(err.value).startswith(f"{path}: not watertight, and filling its holes needs networkx")
+    assert "\n" not in str(err.value)
+
+
 def test_missing_path_and_unknown_suffix_are_refused(tmp_path):
     with pytest.raises(MeshImportError, match="no such file"):
         import_objects(tmp_path / "nothing.obj", 1.0)

@@ -50,19 +50,25 @@ def load_mesh(path: Path, scale: float) -> trimesh.Trimesh:
     if not np.isfinite(scale) or scale <= 0:
         raise MeshImportError(f"{path}: scale must be a positive number, got {scale}")
     try:
-        mesh = trimesh.load(str(path), force="mesh", process=True)
+        # Unprocessed: trimesh's processing drops non-finite vertices, and the faces using them, without a word.
+        mesh = trimesh.load(str(path), force="mesh", process=False)
     except Exception as err:  # trimesh raises many kinds; all mean "unreadable"
         raise MeshImportError(f"{path}: cannot be read as a mesh ({type(err).__name__}: {err})".splitlines()[0]) from None
     if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
         raise MeshImportError(f"{path}: contains no triangles")
-    if not np.all(np.isfinite(mesh.vertices)):
-        raise MeshImportError(f"{path}: vertices are not all finite")
+    finite = np.isfinite(mesh.vertices).all(axis=1)
+    if not finite.all():
+        raise MeshImportError(f"{path}: {np.sum(~finite)} of {len(finite)} vertices are not finite (NaN or inf)")
+    mesh.process()  # what process=True would have done: merge duplicate vertices
     mesh.remove_unreferenced_vertices()
     mesh.update_faces(mesh.nondegenerate_faces())
     if len(mesh.faces) < 4:
         raise MeshImportError(f"{path}: degenerate (fewer than 4 non-degenerate triangles)")
     if not mesh.is_watertight:
-        trimesh.repair.fill_holes(mesh)
+        try:  # fills triangle and quad holes only (use_fan=False): a larger hole's fan may cut through the shape
+            trimesh.repair.fill_holes(mesh)
+        except ImportError as err:  # trimesh finds the holes with networkx, a dependency that may be missing
+            raise MeshImportError(f"{path}: not watertight, and filling its holes needs networkx ({err})") from None
         trimesh.repair.fix_normals(mesh)
         if not mesh.is_watertight:
             raise MeshImportError(f"{path}: not watertight and hole filling could not close it")
