@@ -192,3 +192,28 @@ def test_training_can_be_interrupted_even_when_started_with_sigint_ignored():
         assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
     finally:
         signal.signal(signal.SIGINT, previous)
+
+
+@pytest.mark.parametrize("argv, code", [
+    (["gatac_jax.train", "--help"], 0),
+    (["gatac_jax.bench", "env", "--help"], 0),
+    (["gatac_jax.evaluate", "--checkpoint", "no-such-run"], 2),  # imports the env before it fails
+    (["gatac_jax.expert", "--objects", "ycb", "--camera", "5"], 2),
+])
+def test_no_command_prints_the_warp_import_failure(argv, code, tmp_path):
+    # mujoco-mjx prints "Failed to import warp: ..." (and mujoco_warp) when its optional warp backend is missing.
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    import gatac_jax
+
+    src = str(Path(gatac_jax.__file__).parents[1])
+    env = dict(os.environ, PYTHONPATH=src, JAX_PLATFORMS="cpu", GATAC_JAX_CACHE=str(tmp_path))
+    out = subprocess.run([sys.executable, "-m", *argv], capture_output=True, text=True, env=env, cwd=tmp_path,
+                         timeout=120)
+    assert out.returncode == code, out.stderr
+    assert "Failed to import" not in out.stdout + out.stderr
+    if code == 2:
+        assert out.stderr.startswith("error: ") and out.stderr.count("\n") == 1, out.stderr

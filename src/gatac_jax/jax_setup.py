@@ -1,4 +1,4 @@
-"""Process-wide JAX settings shared by the CLIs and the tests.
+"""Process-wide JAX settings shared by the CLIs and the tests, and a quiet import of MuJoCo MJX.
 
 The persistent compilation cache matters here: the environment step compiles in tens of seconds on a CPU, and every
 new process (a test run, a benchmark, a training resume) would otherwise pay that again.
@@ -6,10 +6,34 @@ new process (a test run, a benchmark, a training resume) would otherwise pay tha
 
 from __future__ import annotations
 
+import contextlib
+import io
 import os
+import re
+import sys
 from pathlib import Path
 
 import jax
+
+# mujoco-mjx's optional warp backend (mujoco/mjx/warp/__init__.py) prints these lines to stdout, with print rather
+# than a logger, whenever it is imported without the warp package; this project never uses that backend.
+_WARP_NOISE = re.compile(r"Failed to import (mujoco_)?warp: ")
+
+
+def import_mjx_quietly() -> None:
+    """Imports mujoco.mjx (idempotent) with the warp backend's import-failure lines held back; any other output
+    of the import passes through. Every later `import mujoco.mjx` finds the module imported and prints nothing.
+    Called by the packages whose modules import mjx (sim, env), before those modules run."""
+    if "mujoco.mjx.warp" in sys.modules:
+        return
+    captured = io.StringIO()
+    try:
+        with contextlib.redirect_stdout(captured):
+            import mujoco.mjx.warp  # noqa: F401
+    finally:
+        sys.stdout.write("".join(line for line in captured.getvalue().splitlines(keepends=True)
+                                 if not _WARP_NOISE.match(line)))
+
 
 DEFAULT_CACHE_DIR = Path(os.environ.get("GATAC_JAX_CACHE", Path.home() / ".cache" / "gatac_jax" / "xla"))
 
