@@ -60,7 +60,9 @@ def squashed_log_density(z: jax.Array, mean: jax.Array, log_std: jax.Array) -> j
     log N(z) - log(clip(1 - tanh(z)^2, 0, 1) + 1e-6), the clip passing its gradient straight through. (..., A)."""
     std = jnp.exp(log_std)
     log_normal = -0.5 * (((z - mean) / (std + STD_EPS)) ** 2 + 2.0 * log_std + jnp.log(2.0 * jnp.pi))
-    jac = 1.0 - jnp.tanh(z) ** 2
+    # 1 - tanh(z)^2 as 4 sigmoid(2z) sigmoid(-2z), the same value without float32's cancellation: XLA's tanh is
+    # exactly 1 beyond |z| ~ 7.9, where 1 - tanh^2 (4.5e-7 at z = 8) still matters beside the 1e-6 below.
+    jac = 4.0 * jax.nn.sigmoid(2.0 * z) * jax.nn.sigmoid(-2.0 * z)
     jac = jac + jax.lax.stop_gradient(jnp.clip(jac, 0.0, 1.0) - jac)
     return log_normal - jnp.log(jac + JACOBIAN_EPS)
 
