@@ -22,7 +22,7 @@ import time
 import jax
 import jax.numpy as jnp
 
-from gatac_jax.cli import output_file
+from gatac_jax.cli import ArgumentParser, output_file
 from gatac_jax.jax_setup import enable_compilation_cache
 from gatac_jax.sim.camera import parse_camera
 
@@ -170,7 +170,7 @@ def bench_update(preset: str, batch: int, algo: str, steps: int, num_points: int
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m gatac_jax.bench", description=__doc__,
+    parser = ArgumentParser(prog="python -m gatac_jax.bench", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest="what", required=True)
     env_p = sub.add_parser("env", help="batched environment step throughput")

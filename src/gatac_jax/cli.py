@@ -1,7 +1,7 @@
-"""Argument types shared by the command-line entry points (train, evaluate, the expert gate, bench).
+"""The argument parser and types shared by the command-line entry points (train, evaluate, the expert gate, bench).
 
-A bad path fails when the arguments are parsed, as argparse's one `error:` line with exit status 2, not after the
-run whose results it was to hold.
+A bad argument is one line `<prog>: error: ...` with exit status 2; a bad output path fails when the arguments are
+parsed, not after the run whose results it was to hold.
 """
 
 from __future__ import annotations
@@ -9,6 +9,13 @@ from __future__ import annotations
 import argparse
 import os
 from pathlib import Path
+
+
+class ArgumentParser(argparse.ArgumentParser):
+    """argparse's parser with one-line errors: the default prints the whole usage (38 lines for train) first."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {message} (--help lists the options)\n")
 
 
 def output_file(text: str) -> Path:

@@ -20,14 +20,14 @@ from pathlib import Path
 
 import numpy as np
 
-from gatac_jax.cli import output_file
+from gatac_jax.cli import ArgumentParser, output_file
 from gatac_jax.jax_setup import enable_compilation_cache
 
 EVAL_SEED_BASE = 123_456  # GA-DDPG's test-script seed; seed s of --seeds uses EVAL_SEED_BASE + s
 
 
 def parse_args(argv):
-    p = argparse.ArgumentParser(prog="python -m gatac_jax.evaluate", description=__doc__,
+    p = ArgumentParser(prog="python -m gatac_jax.evaluate", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--checkpoint", nargs="+", required=True, type=Path, metavar="RUN_DIR",
                    help="run folders written by train (their checkpoints/ subfolder)")

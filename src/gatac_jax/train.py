@@ -22,6 +22,7 @@ import sys
 import time
 from pathlib import Path
 
+from gatac_jax import cli
 from gatac_jax.jax_setup import enable_compilation_cache
 from gatac_jax.learn.augment import MODES as AUGMENT_MODES
 from gatac_jax.training.config import ALGOS, POLICY_GOALS, PRESET_DEFAULTS, TrainConfig, with_preset
@@ -32,7 +33,7 @@ log = logging.getLogger("gatac_jax.train")
 def parse_args(argv: list[str]) -> tuple[argparse.Namespace, TrainConfig]:
     d = TrainConfig()
     cpu = PRESET_DEFAULTS["cpu"]
-    p = argparse.ArgumentParser(prog="python -m gatac_jax.train", description=__doc__,
+    p = cli.ArgumentParser(prog="python -m gatac_jax.train", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--algo", choices=ALGOS, default=d.algo, help="bc, ddpg (GA-DDPG) or tac (GA-TAC; default)")
     p.add_argument("--q", type=float, default=d.q, help=f"Tsallis entropic index, tac only (default {d.q})")
@@ -239,10 +240,11 @@ def run_key(config: TrainConfig) -> TrainConfig:
 def _load_objects(config: TrainConfig):
     from gatac_jax.objects import library
 
-    lib = library.load(config.objects, config.scale, count=config.object_count)
     if config.eval_every == 0 or config.eval_objects == config.objects:
-        return lib, None  # evaluation (if any) on the training objects
-    return lib, library.object_set(config.eval_objects, config.scale, count=config.object_count)
+        eval_objects = None  # evaluation (if any) on the training objects
+    else:  # first: a bad eval set fails in a second, not after the training objects' grasps
+        eval_objects = library.object_set(config.eval_objects, config.scale, count=config.object_count)
+    return library.load(config.objects, config.scale, count=config.object_count), eval_objects
 
 
 def _train(args, config: TrainConfig, run_dir: Path, start_progress: dict) -> int:

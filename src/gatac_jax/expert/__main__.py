@@ -6,19 +6,18 @@ and run in batches of `--num-envs` inside one compiled program.
 
 from __future__ import annotations
 
-import argparse
 import json
 import logging
 import math
 import sys
 import time
 
-from gatac_jax.cli import output_file
+from gatac_jax.cli import ArgumentParser, output_file
 from gatac_jax.jax_setup import enable_compilation_cache
 
 
 def parse_args(argv):
-    p = argparse.ArgumentParser(prog="python -m gatac_jax.expert", description=__doc__.splitlines()[0])
+    p = ArgumentParser(prog="python -m gatac_jax.expert", description=__doc__.splitlines()[0])
     p.add_argument("--objects", default="train", help="train (procedural), ycb (the 9 proxies) or a mesh file/folder")
     p.add_argument("--scale", type=float, default=None, help="factor from the mesh units to metres (mesh paths)")
     p.add_argument("--episodes", type=int, default=None,
