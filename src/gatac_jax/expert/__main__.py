@@ -33,7 +33,8 @@ def parse_args(argv):
                    help="points in the cage box that fire the trigger (default: EnvConfig's, 50)")
     p.add_argument("--trigger-z", type=float, nargs=2, metavar=("MIN", "MAX"), default=None,
                    help="the cage box along the approach, m in the hand frame (default: EnvConfig's, 0.06 0.09; Handover-Sim's: 0.06 0.11)")
-    p.add_argument("--json", type=output_file, metavar="FILE", help="write {objects: {name: {success, episodes}}, overall, median_steps} to FILE")
+    p.add_argument("--json", type=output_file, metavar="FILE",
+                   help="write {objects: {name: {success, episodes}}, overall, median_steps} to FILE")
     args = p.parse_args(argv)
     if args.episodes is not None and args.episodes < 1:
         p.error("--episodes must be >= 1")
