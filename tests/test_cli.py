@@ -69,6 +69,106 @@ def test_entry_points_reject_bad_arguments(main, argv, message, capsys):
     assert message in capsys.readouterr().err
 
 
+@pytest.mark.parametrize("argv, message", [
+    (["--q", "inf"], "q must be finite"),
+    (["--alpha", "inf"], "alpha must be finite"),
+    (["--updates-per-episode", "inf"], "updates-per-episode must be finite"),
+    (["--lam", "nan"], "lam must be finite"),
+    (["--max-std", "inf"], "max-std must be finite"),
+    (["--trigger-z", "0.06", "inf"], "trigger-z must be finite"),
+    (["--objects", "x.obj", "--scale", "inf"], "scale must be finite"),
+    (["--encoder-lr", "inf"], "encoder-lr must be finite"),
+])
+def test_train_rejects_non_finite_values_before_writing_anything(argv, message, tmp_path, monkeypatch, capsys):
+    # inf --updates-per-episode used to raise OverflowError after <out>/config.json was written. Training is
+    # stubbed out, so a value that gets through fails this test at once instead of starting a run.
+    def started(*args):
+        raise AssertionError("training started")
+
+    monkeypatch.setattr(train, "_train", started)
+    out = tmp_path / "run"
+    with pytest.raises(SystemExit) as exc:
+        train.main(argv + ["--out", str(out)])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert message in err.splitlines()[-1] and err.splitlines()[-1].startswith("python -m gatac_jax.train: error: ")
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("main, argv, message", [
+    (evaluate.main, ["--checkpoint", "x", "--scale", "inf"], "--scale must be a positive finite number"),
+    (evaluate.main, ["--checkpoint", "x", "--scale", "nan"], "--scale must be a positive finite number"),
+    # --camera 5 makes the old code stop at once (exit 2 without SystemExit) instead of running the gate.
+    (_gate_main, ["--objects", "ycb", "--scale", "inf", "--camera", "5"], "--scale must be a positive finite"),
+    (_gate_main, ["--trigger", "--trigger-z", "0.06", "inf", "--camera", "5"], "--trigger-z needs finite"),
+])
+def test_evaluate_and_the_gate_reject_non_finite_values(main, argv, message, capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(argv)
+    assert exc.value.code == 2
+    assert message in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("main, argv", [
+    (train.main, ["--objects", "ycbb"]),
+    (train.main, ["--eval-objects", "ycbb"]),
+    (evaluate.main, ["--checkpoint", "x", "--objects", "ycbb"]),
+    (_gate_main, ["--objects", "ycbb"]),
+])
+def test_a_misspelt_object_set_is_named_as_such_in_one_line(main, argv, tmp_path, capsys):
+    out = tmp_path / "run"
+    assert main(argv + (["--out", str(out)] if main is train.main else [])) == 2
+    assert capsys.readouterr().err == "error: objects 'ycbb': not train, ycb or an existing mesh file or folder\n"
+    assert not out.exists()
+
+
+def test_output_files_in_a_missing_folder_are_refused_before_any_work(tmp_path, capsys):
+    # The gate and bench wrote their --json only after the whole run. --camera 5 / --steps 0 stop the old code at
+    # once, with another message.
+    missing = str(tmp_path / "missing" / "out.json")
+    for main, argv in ((_gate_main, ["--camera", "5"]), (bench.main, ["env", "--steps", "0"]),
+                       (bench.main, ["update", "--steps", "0"])):
+        with pytest.raises(SystemExit) as exc:
+            main(argv + ["--json", missing])
+        assert exc.value.code == 2
+        assert f"argument --json: folder {tmp_path / 'missing'} does not exist" in capsys.readouterr().err
+
+
+def test_train_refuses_an_out_that_is_a_file(tmp_path, monkeypatch, capsys):
+    def started(*args):
+        raise AssertionError("training started")
+
+    monkeypatch.setattr(train, "_train", started)
+    out = tmp_path / "notes.txt"
+    out.write_text("mine\n")
+    with pytest.raises(SystemExit) as exc:
+        train.main(["--out", str(out)])
+    assert exc.value.code == 2
+    assert f"error: --out {out} is a file, not a run folder" in capsys.readouterr().err
+    assert out.read_text() == "mine\n"
+
+
+def test_a_mesh_with_a_nan_vertex_gets_one_line_and_exit_2_from_every_cli(tmp_path, monkeypatch, capsys):
+    import numpy as np
+    import trimesh
+
+    from gatac_jax.objects import library
+
+    def imported(*args, **kwargs):
+        raise AssertionError("the mesh was imported")  # the old code dropped the NaN vertex, filled the hole, went on
+
+    monkeypatch.setenv("GATAC_JAX_CACHE", str(tmp_path / "cache"))
+    monkeypatch.setattr(library, "compute_grasps", imported)
+    box = trimesh.creation.box(extents=[50.0, 60.0, 80.0])
+    mesh = tmp_path / "nan.obj"
+    trimesh.Trimesh(np.where(np.arange(8)[:, None] == 0, np.nan, box.vertices), box.faces, process=False).export(mesh)
+    out = tmp_path / "run"
+    for main, argv in ((train.main, ["--out", str(out)]), (evaluate.main, ["--checkpoint", "x"]), (_gate_main, [])):
+        assert main(argv + ["--objects", str(mesh), "--scale", "0.001"]) == 2
+        assert capsys.readouterr().err == f"error: {mesh}: 1 of 8 vertices are not finite (NaN or inf)\n"
+    assert not out.exists()
+
+
 def test_expert_gate_reports_a_bad_mesh_or_camera_in_one_line(tmp_path, capsys):
     from gatac_jax.expert import __main__ as gate
 
@@ -92,3 +192,28 @@ def test_training_can_be_interrupted_even_when_started_with_sigint_ignored():
         assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
     finally:
         signal.signal(signal.SIGINT, previous)
+
+
+@pytest.mark.parametrize("argv, code", [
+    (["gatac_jax.train", "--help"], 0),
+    (["gatac_jax.bench", "env", "--help"], 0),
+    (["gatac_jax.evaluate", "--checkpoint", "no-such-run"], 2),  # imports the env before it fails
+    (["gatac_jax.expert", "--objects", "ycb", "--camera", "5"], 2),
+])
+def test_no_command_prints_the_warp_import_failure(argv, code, tmp_path):
+    # mujoco-mjx prints "Failed to import warp: ..." (and mujoco_warp) when its optional warp backend is missing.
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    import gatac_jax
+
+    src = str(Path(gatac_jax.__file__).parents[1])
+    env = dict(os.environ, PYTHONPATH=src, JAX_PLATFORMS="cpu", GATAC_JAX_CACHE=str(tmp_path))
+    out = subprocess.run([sys.executable, "-m", *argv], capture_output=True, text=True, env=env, cwd=tmp_path,
+                         timeout=120)
+    assert out.returncode == code, out.stderr
+    assert "Failed to import" not in out.stdout + out.stderr
+    if code == 2:
+        assert out.stderr.startswith("error: ") and out.stderr.count("\n") == 1, out.stderr

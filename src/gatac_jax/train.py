@@ -22,6 +22,7 @@ import sys
 import time
 from pathlib import Path
 
+from gatac_jax import cli
 from gatac_jax.jax_setup import enable_compilation_cache
 from gatac_jax.learn.augment import MODES as AUGMENT_MODES
 from gatac_jax.training.config import ALGOS, POLICY_GOALS, PRESET_DEFAULTS, TrainConfig, with_preset
@@ -32,7 +33,7 @@ log = logging.getLogger("gatac_jax.train")
 def parse_args(argv: list[str]) -> tuple[argparse.Namespace, TrainConfig]:
     d = TrainConfig()
     cpu = PRESET_DEFAULTS["cpu"]
-    p = argparse.ArgumentParser(prog="python -m gatac_jax.train", description=__doc__,
+    p = cli.ArgumentParser(prog="python -m gatac_jax.train", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--algo", choices=ALGOS, default=d.algo, help="bc, ddpg (GA-DDPG) or tac (GA-TAC; default)")
     p.add_argument("--q", type=float, default=d.q, help=f"Tsallis entropic index, tac only (default {d.q})")
@@ -123,7 +124,8 @@ def parse_args(argv: list[str]) -> tuple[argparse.Namespace, TrainConfig]:
                         f"on every row) (default {d.policy_goals})")
     p.add_argument("--objects", default=d.objects, help="train (procedural shapes; default), ycb, or a mesh "
                                                         "file / folder (needs --scale)")
-    p.add_argument("--scale", type=float, default=None, help="mesh units -> metres, for mesh paths")
+    p.add_argument("--scale", type=float, default=None,
+                   help="mesh units -> metres, for mesh paths (of --objects and --eval-objects)")
     p.add_argument("--object-count", type=int, default=d.object_count,
                    help=f"procedural training shapes (default {d.object_count})")
     p.add_argument("--eval-objects", default=d.eval_objects, help="objects of the periodic evaluation (default ycb)")
@@ -172,6 +174,8 @@ def parse_args(argv: list[str]) -> tuple[argparse.Namespace, TrainConfig]:
     if args.out is None:
         q = f"-q{config.q:g}" if config.algo == "tac" else ""
         args.out = Path("runs") / f"{config.algo}{q}-seed{config.seed}"
+    if args.out.exists() and not args.out.is_dir():
+        p.error(f"--out {args.out} is a file, not a run folder")
     return args, config
 
 
@@ -246,10 +250,11 @@ def run_key(config: TrainConfig) -> TrainConfig:
 def _load_objects(config: TrainConfig):
     from gatac_jax.objects import library
 
-    lib = library.load(config.objects, config.scale, count=config.object_count)
     if config.eval_every == 0 or config.eval_objects == config.objects:
-        return lib, None  # evaluation (if any) on the training objects
-    return lib, library.object_set(config.eval_objects, None, count=config.object_count)
+        eval_objects = None  # evaluation (if any) on the training objects
+    else:  # first: a bad eval set fails in a second, not after the training objects' grasps
+        eval_objects = library.object_set(config.eval_objects, config.scale, count=config.object_count)
+    return library.load(config.objects, config.scale, count=config.object_count), eval_objects
 
 
 def _train(args, config: TrainConfig, run_dir: Path, start_progress: dict) -> int:

@@ -1,5 +1,6 @@
 """TrainConfig: presets, derived counts, the checkpoint round trip and the resume comparison (no compilation)."""
 
+import dataclasses
 import math
 
 import jax.numpy as jnp
@@ -137,3 +138,48 @@ def test_target_rates_reach_the_agent_and_older_runs_keep_ga_ddpgs():
     for bad in ({"tau": 0.0}, {"tau": 1.5}, {"hard_update_interval": 0}):
         with pytest.raises(ValueError, match="tau|hard-update-interval"):
             with_preset("cpu", **bad)
+
+
+FLOAT_FIELDS = [f.name for f in dataclasses.fields(TrainConfig) if "float" in f.type]
+
+
+@pytest.mark.parametrize("bad", [math.inf, -math.inf, math.nan])
+@pytest.mark.parametrize("name", FLOAT_FIELDS)
+def test_every_float_field_must_be_finite(name, bad):
+    # Every float field, whatever its other checks (several are one-sided, e.g. q > 0, and pass inf). The list
+    # comes from the dataclass, so a float field added later is covered too.
+    value = (0.06, bad) if name == "trigger_z" else bad
+    with pytest.raises(ValueError, match=f"{name.replace('_', '-')} must be finite"):
+        with_preset("cpu", **{name: value})
+    stored = {**with_preset("cpu").to_dict(), name: list(value) if name == "trigger_z" else value}
+    with pytest.raises(ValueError, match="must be finite"):  # a config.json or checkpoint holding one
+        TrainConfig.from_dict(stored)
+
+
+def test_float_fields_are_found():
+    assert {"q", "alpha", "lam", "updates_per_episode", "scale", "trigger_z", "explore_noise"} <= set(FLOAT_FIELDS)
+
+
+def test_scale_and_the_exploration_noise_must_not_be_negative():
+    for name, bad, message in (("scale", 0.0, "scale must be > 0"), ("scale", -1.0, "scale must be > 0"),
+                               ("explore_noise", -0.1, "explore-noise"), ("explore_noise_clip", -0.1, "explore-noise")):
+        with pytest.raises(ValueError, match=message):
+            with_preset("cpu", **{name: bad})
+    assert with_preset("cpu", scale=0.001).scale == 0.001
+
+
+def test_eval_objects_from_a_mesh_path_use_the_runs_scale(tmp_path, monkeypatch):
+    # `--eval-objects MESH` always failed: the eval set was loaded with scale None. Loading the training objects
+    # (and their grasps) is stubbed out; only the eval set is imported, into a fresh cache.
+    import trimesh
+
+    from gatac_jax import train
+    from gatac_jax.objects import library
+
+    monkeypatch.setenv("GATAC_JAX_CACHE", str(tmp_path / "cache"))
+    monkeypatch.setattr(library, "load", lambda *args, **kwargs: "training objects")
+    mesh = tmp_path / "mug.obj"
+    trimesh.creation.box(extents=[50.0, 60.0, 80.0]).export(str(mesh))  # mm
+    config = with_preset("cpu", objects="ycb", eval_objects=str(mesh), scale=0.001)
+    lib, eval_objects = train._load_objects(config)
+    assert lib == "training objects" and [o.name for o in eval_objects] == ["mug"]

@@ -6,17 +6,18 @@ and run in batches of `--num-envs` inside one compiled program.
 
 from __future__ import annotations
 
-import argparse
 import json
 import logging
+import math
 import sys
 import time
 
+from gatac_jax.cli import ArgumentParser, output_file
 from gatac_jax.jax_setup import enable_compilation_cache
 
 
 def parse_args(argv):
-    p = argparse.ArgumentParser(prog="python -m gatac_jax.expert", description=__doc__.splitlines()[0])
+    p = ArgumentParser(prog="python -m gatac_jax.expert", description=__doc__.splitlines()[0])
     p.add_argument("--objects", default="train", help="train (procedural), ycb (the 9 proxies) or a mesh file/folder")
     p.add_argument("--scale", type=float, default=None, help="factor from the mesh units to metres (mesh paths)")
     p.add_argument("--episodes", type=int, default=None,
@@ -32,7 +33,8 @@ def parse_args(argv):
                    help="points in the cage box that fire the trigger (default: EnvConfig's, 50)")
     p.add_argument("--trigger-z", type=float, nargs=2, metavar=("MIN", "MAX"), default=None,
                    help="the cage box along the approach, m in the hand frame (default: EnvConfig's, 0.06 0.09; Handover-Sim's: 0.06 0.11)")
-    p.add_argument("--json", metavar="FILE", help="write {objects: {name: {success, episodes}}, overall, median_steps} to FILE")
+    p.add_argument("--json", type=output_file, metavar="FILE",
+                   help="write {objects: {name: {success, episodes}}, overall, median_steps} to FILE")
     args = p.parse_args(argv)
     if args.episodes is not None and args.episodes < 1:
         p.error("--episodes must be >= 1")
@@ -40,8 +42,11 @@ def parse_args(argv):
         p.error("--num-envs must be >= 1")
     if (args.trigger_min_points is not None or args.trigger_z is not None) and not args.trigger:
         p.error("--trigger-min-points and --trigger-z need --trigger")
-    if args.trigger_z is not None and not 0.0 <= args.trigger_z[0] < args.trigger_z[1]:
-        p.error("--trigger-z needs 0 <= MIN < MAX")
+    low_high = args.trigger_z
+    if low_high is not None and not (math.isfinite(low_high[1]) and 0.0 <= low_high[0] < low_high[1]):
+        p.error("--trigger-z needs finite 0 <= MIN < MAX")
+    if args.scale is not None and not (math.isfinite(args.scale) and args.scale > 0):
+        p.error(f"--scale must be a positive finite number, got {args.scale}")
     return args
 
 

@@ -116,7 +116,7 @@ class TrainConfig:
     seed: int = 0
     preset: str = "cpu"  # encoder size (learn/pointnet2.py) and the defaults in PRESET_DEFAULTS
     objects: str = "train"  # train (procedural shapes), ycb, or a mesh file / folder
-    scale: float | None = None  # mesh units -> m, for mesh paths
+    scale: float | None = None  # mesh units -> m, for mesh paths (of objects and eval_objects)
     object_count: int = 500  # procedural training shapes (objects == "train")
     eval_objects: str = "ycb"
     num_envs: int = 32  # envs per rollout iteration (one episode each)
@@ -173,6 +173,12 @@ class TrainConfig:
             if not ok:
                 raise ValueError(message)
 
+        # First, so that no later check sees an inf or a NaN: one-sided checks (q > 0) let inf through, and inf
+        # updates-per-episode only failed (OverflowError) once the run folder had been written.
+        for field in dataclasses.fields(self):
+            value = getattr(self, field.name)
+            floats = [v for v in (value if isinstance(value, tuple) else (value,)) if isinstance(v, float)]
+            need(all(math.isfinite(v) for v in floats), f"{field.name.replace('_', '-')} must be finite, got {value}")
         need(self.algo in ALGOS, f"algo must be one of {', '.join(ALGOS)}; got {self.algo!r}")
         need(self.preset in PRESETS, f"preset must be one of {sorted(PRESETS)}; got {self.preset!r}")
         need(self.q > 0, f"q must be > 0, got {self.q}")
@@ -192,6 +198,9 @@ class TrainConfig:
              "expert-ratio and dagger-prob must be in [0, 1]")
         need(self.expert_init_max is None or self.expert_init_max >= 0, "expert-init-max must be >= 0")
         need(self.replan_candidates >= 0, f"replan-candidates must be >= 0, got {self.replan_candidates}")
+        need(self.scale is None or self.scale > 0, f"scale must be > 0, got {self.scale}")
+        need(self.explore_noise >= 0 and self.explore_noise_clip >= 0,
+             "explore-noise and explore-noise-clip must be >= 0")
         need(self.expert_follow_margin >= 0,
              f"expert-follow-margin must be >= 0, got {self.expert_follow_margin}")
         need(len(self.dagger_steps) == 2 and 0 <= self.dagger_steps[0] <= self.dagger_steps[1],
