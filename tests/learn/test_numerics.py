@@ -243,13 +243,14 @@ def test_the_actor_loss_falls_as_q_rises_and_rises_with_alpha_times_lnq(setup, a
     np.testing.assert_allclose(d_alpha, expected, rtol=1e-4)
 
 
-@pytest.mark.parametrize("algo", ["bc", "ddpg", "tac"])
-def test_critic_loss_td_target_and_aux_match_numpy(setup, algo):
+@pytest.mark.parametrize("algo, entropy_in_target", [("bc", True), ("ddpg", True), ("tac", True), ("tac", False)])
+def test_critic_loss_td_target_and_aux_match_numpy(setup, algo, entropy_in_target):
     """critic = Huber(q1, y) + Huber(q2, y) over the non-DART rows + w * aux, with y = r + gamma (1 - d) V(s'):
-    V = min Q'(s', a~') - alpha * LNQ(s', a~'), a~' ~ pi(.|s') (tac); min Q'(s', tanh(mean'(s')) + noise) with the
-    target actor (ddpg). Target heads read the online encoder. bc: w * aux only."""
+    V = min Q'(s', a~') - alpha * LNQ(s', a~'), a~' ~ pi(.|s') (tac; without the LNQ term if not
+    `entropy_in_target`); min Q'(s', tanh(mean'(s')) + noise) with the target actor (ddpg). Target heads read the
+    online encoder. bc: w * aux only."""
     batch, np_batch, nets = setup
-    config = LossConfig(algo=algo, aux_weight=0.3)
+    config = LossConfig(algo=algo, aux_weight=0.3, entropy_in_target=entropy_in_target)
     hyper = Hyper(q=jnp.float32(1.5), alpha=jnp.float32(0.5), lam=jnp.float32(0.6))
     loss, metrics = losses.critic_loss(nets["critic"], nets["critic_target"], nets["actor"], nets["actor_target"],
                                        batch, KEY, hyper, config, actor_apply, critic_apply)
@@ -268,7 +269,8 @@ def test_critic_loss_td_target_and_aux_match_numpy(setup, algo):
         mean, log_std, _ = np_actor(nets["actor"], np_batch["next_remaining"])
         z = mean + np.exp(log_std) * EPS
         lnq = np_lnq_per_dimension(z, mean, log_std, 1.5).sum(-1)
-        next_value = np.minimum(*np_critic(target, np_batch["next_remaining"], np.tanh(z) * SCALE)) - 0.5 * lnq
+        next_value = np.minimum(*np_critic(target, np_batch["next_remaining"], np.tanh(z) * SCALE))
+        next_value = next_value - (0.5 * lnq if entropy_in_target else 0.0)
         np.testing.assert_allclose(metrics["next_lnq"], lnq.mean(), rtol=1e-4)
     y = np_batch["reward"] + config.gamma * (1.0 - np_batch["terminal"]) * next_value
     q1, q2 = np_critic(nets["critic"], np_batch["remaining"], np_batch["action"])
