@@ -53,6 +53,9 @@ def parse_args(argv: list[str]) -> tuple[argparse.Namespace, TrainConfig]:
     p.add_argument("--hard-update-interval", type=int,
                    help=f"updates between copies of the Q2 head to its target (default {d.hard_update_interval}, "
                         "GA-DDPG's)")
+    p.add_argument("--critic-init-scale", type=float,
+                   help="the Q output layers start uniform in [-S, S] (DDPG's 3e-3), so Q starts near 0 "
+                        "(default: Xavier, as GA-DDPG)")
     p.add_argument("--normalise", action=argparse.BooleanOptionalAction, default=None,
                    help="scale-free encoder inputs: ball xyz / radius, cloud xyz about its centroid / 0.1 m, "
                         "goals about the centroid (default on; beyond GA-DDPG)")
@@ -157,7 +160,7 @@ def parse_args(argv: list[str]) -> tuple[argparse.Namespace, TrainConfig]:
             dense_radius=args.dense_radius, dense_weight=args.dense_weight, dense_context=args.dense_context,
             dense_moments=args.dense_moments,
             encoder_lr=args.encoder_lr, head_lr=args.head_lr, tau=args.tau,
-            hard_update_interval=args.hard_update_interval,
+            hard_update_interval=args.hard_update_interval, critic_init_scale=args.critic_init_scale,
             num_envs=args.num_envs, updates=args.updates, batch_size=args.batch_size,
             updates_per_episode=args.updates_per_episode, replay_capacity=args.replay_capacity,
             store_groups=args.store_groups, expert_ratio=args.expert_ratio,

@@ -40,6 +40,7 @@ class AgentConfig:
     dense_context: bool = False  # the dense head reads SA2's features at its centre (`Actor.dense_context`)
     dense_moments: bool = False  # the dense head reads its ball's moments (`Actor.dense_moments`)
     max_std: float | None = None  # upper bound of the policy's std before the tanh (None: TAC's, e^2)
+    critic_init_scale: float | None = None  # the Q output layers' initial scale (`Critic`; None: Xavier, GA-DDPG's)
 
     def __post_init__(self):
         if self.preset not in PRESETS:
@@ -69,7 +70,7 @@ class AgentConfig:
 
     @property
     def critic(self) -> Critic:
-        return Critic(self.encoder)
+        return Critic(self.encoder, critic_init_scale=self.critic_init_scale)
 
 
 @jax.tree_util.register_dataclass

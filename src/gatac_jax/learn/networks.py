@@ -171,17 +171,30 @@ class Critic(nn.Module):
 
     encoder: PointNetConfig
     hidden: tuple[int, ...] = (256, 256)
+    # None: the Q output layers start Xavier-uniform, as GA-DDPG's; s: uniform in [-s, s] (DDPG's 3e-3), so Q
+    # starts near 0 everywhere instead of as a random function of (s, a) of size ~1 that the bootstrapped targets
+    # carry on for thousands of updates, against a reward of 0 or 1.
+    critic_init_scale: float | None = None
 
     @nn.compact
     def __call__(self, xyz, valid, remaining, action, groups: Groups | None = None):
         feat = PointNet2(self.encoder, name="encoder")(xyz, jnp.zeros(xyz.shape[:-1] + (0,)), valid, groups,
                                                        shared=action)
         x = jnp.concatenate([feat, remaining[:, None]], axis=-1)
-        q1 = nn.Dense(1, kernel_init=_xavier, name="q1_out")(_mlp(x, self.hidden, "q1_"))[:, 0]
-        q2 = nn.Dense(1, kernel_init=_xavier, name="q2_out")(_mlp(x, self.hidden, "q2_"))[:, 0]
+        q_out_init = _xavier if self.critic_init_scale is None else _symmetric_uniform(self.critic_init_scale)
+        q1 = nn.Dense(1, kernel_init=q_out_init, name="q1_out")(_mlp(x, self.hidden, "q1_"))[:, 0]
+        q2 = nn.Dense(1, kernel_init=q_out_init, name="q2_out")(_mlp(x, self.hidden, "q2_"))[:, 0]
         goal = goal_output(nn.Dense(GOAL_DIM, kernel_init=_xavier, name="goal_out")(_mlp(x, self.hidden, "goal_")),
                            self.encoder, xyz, valid)
         return q1, q2, goal
+
+
+def _symmetric_uniform(scale: float):
+    """A kernel initialiser: uniform in [-scale, scale]."""
+    def init(key, shape, dtype=jnp.float32):
+        return jax.random.uniform(key, shape, dtype, -scale, scale)
+
+    return init
 
 
 def squash(mean_or_sample: jax.Array) -> jax.Array:

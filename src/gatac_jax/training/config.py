@@ -59,7 +59,7 @@ FIELDS_ADDED_LATER: dict[str, Any] = {"trigger_z": [0.06, 0.11], "normalise": Fa
                                        "store_objects": False, "dense_radius": 0.0, "dense_weight": 1.0,
                                        "dense_context": False, "dense_moments": False, "max_std": None,
                                        "tau": 1e-4, "hard_update_interval": 3000,
-                                       "entropy_in_target": True}
+                                       "entropy_in_target": True, "critic_init_scale": None}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -89,6 +89,9 @@ class TrainConfig:
     # every 3000 updates, over 80k updates: ~8 time constants and ~27 copies per run).
     tau: float = 1e-4
     hard_update_interval: int = 3000
+    # The Q output layers start uniform in [-s, s] for this s (DDPG's 3e-3), so Q starts near 0; None: Xavier, as
+    # GA-DDPG's (`Critic.critic_init_scale`).
+    critic_init_scale: float | None = None
     # Learner changes beyond GA-DDPG, for every algorithm (docs/results.md measures them): scale-free encoder
     # inputs (`PointNetConfig.normalise`), mirror augmentation of the batches (`learn/augment.py`), and goal-aux
     # losses blind to a grasp's half turn about its approach axis (`LossConfig.aux_symmetric`), and an action head
@@ -189,6 +192,8 @@ class TrainConfig:
         need(self.aux_weight >= 0, f"aux-weight must be >= 0, got {self.aux_weight}")
         need(self.encoder_lr > 0 and self.head_lr > 0, "encoder-lr and head-lr must be > 0")
         need(0.0 < self.tau <= 1.0, f"tau must be in (0, 1], got {self.tau}")
+        need(self.critic_init_scale is None or self.critic_init_scale > 0,
+             f"critic-init-scale must be > 0, got {self.critic_init_scale}")
         for name in ("num_envs", "batch_size", "updates", "replay_capacity", "horizon", "eval_episodes",
                      "hard_update_interval", "object_count", "checkpoint_every"):
             need(getattr(self, name) >= 1, f"--{name.replace('_', '-')} must be >= 1, got {getattr(self, name)}")
@@ -265,7 +270,8 @@ class TrainConfig:
                            encoder_lr=self.encoder_lr, head_lr=self.head_lr, normalise=self.normalise,
                            augment=self.augment, goal_conditioned=self.goal_conditioned,
                            dense_context=self.dense_context, dense_moments=self.dense_moments,
-                           max_std=self.max_std, tau=self.tau, hard_update_interval=self.hard_update_interval)
+                           max_std=self.max_std, tau=self.tau, hard_update_interval=self.hard_update_interval,
+                           critic_init_scale=self.critic_init_scale)
 
     def hyper(self) -> Hyper:
         import jax.numpy as jnp
