@@ -201,3 +201,19 @@ def test_targets_follow_at_tau_and_the_q2_head_is_copied_every_interval(tau, int
         np.testing.assert_allclose(actor["params"]["mean"]["kernel"], tau)  # t + tau (o - t), t = 0, o = 1
         np.testing.assert_allclose(critic["params"]["q1_0"]["kernel"], tau)
         np.testing.assert_allclose(critic["params"]["q2_0"]["kernel"], 1.0 if copied else 0.0)
+
+
+def test_critic_init_scale_starts_q_near_zero_and_keeps_the_parameter_layout():
+    obs = (jax.random.uniform(jax.random.PRNGKey(1), (8, NUM_POINTS, 3)) * 0.1, jnp.ones((8, NUM_POINTS), bool),
+           jnp.full((8,), 20.0), jax.random.uniform(jax.random.PRNGKey(2), (8, 6), minval=-0.05, maxval=0.05))
+    q_sizes, layouts = {}, []
+    for scale in (None, 3e-3):
+        critic = agent.AgentConfig(critic_init_scale=scale).critic
+        params = critic.init(jax.random.PRNGKey(0), *obs)
+        q1, q2, _ = critic.apply(params, *obs)
+        q_sizes[scale] = float(jnp.max(jnp.abs(jnp.concatenate([q1, q2]))))
+        layouts.append(jax.tree.map(jnp.shape, params))
+        if scale is not None:
+            assert float(jnp.max(jnp.abs(params["params"]["q1_out"]["kernel"]))) <= scale
+    assert layouts[0] == layouts[1]  # checkpoints of either restore into the other
+    assert q_sizes[3e-3] < 0.05 < q_sizes[None]
