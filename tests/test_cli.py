@@ -61,6 +61,11 @@ def _gate_main(argv):
     (train.main, ["--max-std", "0"], "max-std must be in"),
     (train.main, ["--teacher-forcing"], "teacher-forcing needs --dense-radius 0"),
     (train.main, ["--goal-set-margin", "0.02"], "goal-set-margin needs --dense-radius 0"),
+    (evaluate.main, ["--checkpoint", "x", "--scale", "inf"], "--scale must be a positive finite number"),
+    (evaluate.main, ["--checkpoint", "x", "--scale", "nan"], "--scale must be a positive finite number"),
+    # --camera 5 makes the old code stop at once (exit 2 without SystemExit) instead of running the gate.
+    (_gate_main, ["--objects", "ycb", "--scale", "inf", "--camera", "5"], "--scale must be a positive finite"),
+    (_gate_main, ["--trigger", "--trigger-z", "0.06", "inf", "--camera", "5"], "--trigger-z needs finite"),
 ])
 def test_entry_points_reject_bad_arguments(main, argv, message, capsys):
     with pytest.raises(SystemExit) as exc:
@@ -93,20 +98,6 @@ def test_train_rejects_non_finite_values_before_writing_anything(argv, message, 
     err = capsys.readouterr().err
     assert message in err.splitlines()[-1] and err.splitlines()[-1].startswith("python -m gatac_jax.train: error: ")
     assert not out.exists()
-
-
-@pytest.mark.parametrize("main, argv, message", [
-    (evaluate.main, ["--checkpoint", "x", "--scale", "inf"], "--scale must be a positive finite number"),
-    (evaluate.main, ["--checkpoint", "x", "--scale", "nan"], "--scale must be a positive finite number"),
-    # --camera 5 makes the old code stop at once (exit 2 without SystemExit) instead of running the gate.
-    (_gate_main, ["--objects", "ycb", "--scale", "inf", "--camera", "5"], "--scale must be a positive finite"),
-    (_gate_main, ["--trigger", "--trigger-z", "0.06", "inf", "--camera", "5"], "--trigger-z needs finite"),
-])
-def test_evaluate_and_the_gate_reject_non_finite_values(main, argv, message, capsys):
-    with pytest.raises(SystemExit) as exc:
-        main(argv)
-    assert exc.value.code == 2
-    assert message in capsys.readouterr().err
 
 
 @pytest.mark.parametrize("main, argv", [
