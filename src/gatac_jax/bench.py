@@ -171,7 +171,7 @@ def bench_update(preset: str, batch: int, algo: str, steps: int, num_points: int
 
 def main(argv: list[str] | None = None) -> int:
     parser = ArgumentParser(prog="python -m gatac_jax.bench", description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+                            formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest="what", required=True)
     env_p = sub.add_parser("env", help="batched environment step throughput")
     env_p.add_argument("--batch", type=_parse_batches, default=[16, 64, 256],

@@ -28,7 +28,7 @@ EVAL_SEED_BASE = 123_456  # GA-DDPG's test-script seed; seed s of --seeds uses E
 
 def parse_args(argv):
     p = ArgumentParser(prog="python -m gatac_jax.evaluate", description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--checkpoint", nargs="+", required=True, type=Path, metavar="RUN_DIR",
                    help="run folders written by train (their checkpoints/ subfolder)")
     p.add_argument("--step", type=int, help="checkpoint iteration to load (default: the latest of each run)")

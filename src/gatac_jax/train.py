@@ -34,7 +34,7 @@ def parse_args(argv: list[str]) -> tuple[argparse.Namespace, TrainConfig]:
     d = TrainConfig()
     cpu = PRESET_DEFAULTS["cpu"]
     p = cli.ArgumentParser(prog="python -m gatac_jax.train", description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
+                           formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--algo", choices=ALGOS, default=d.algo, help="bc, ddpg (GA-DDPG) or tac (GA-TAC; default)")
     p.add_argument("--q", type=float, default=d.q, help=f"Tsallis entropic index, tac only (default {d.q})")
     p.add_argument("--alpha", type=float, default=d.alpha, help=f"entropy weight, tac only (default {d.alpha})")
@@ -152,8 +152,7 @@ def parse_args(argv: list[str]) -> tuple[argparse.Namespace, TrainConfig]:
     try:
         config = with_preset(
             args.preset, algo=args.algo, q=args.q, alpha=args.alpha, lam=args.lam, max_std=args.max_std,
-            entropy_in_target=args.entropy_in_target,
-            seed=args.seed,
+            entropy_in_target=args.entropy_in_target, seed=args.seed,
             aux_weight=args.aux_weight, normalise=args.normalise, augment=args.augment,
             aux_symmetric=args.aux_symmetric, goal_conditioned=args.goal_conditioned,
             goal_set_margin=args.goal_set_margin, teacher_forcing=args.teacher_forcing,

@@ -12,7 +12,6 @@ half-hard scheme). Encoders have no targets.
 from __future__ import annotations
 
 import dataclasses
-import math
 from typing import Any
 
 import jax
@@ -21,7 +20,7 @@ import optax
 
 from gatac_jax.learn import augment, losses, pointnet2
 from gatac_jax.learn.losses import Hyper, LossConfig
-from gatac_jax.learn.networks import LOG_STD_MAX, LOG_STD_MIN, Actor, Critic
+from gatac_jax.learn.networks import Actor, Critic, log_std_upper
 from gatac_jax.learn.pointnet2 import PRESETS
 
 
@@ -55,8 +54,7 @@ class AgentConfig:
             raise ValueError("the dense grasp head feeds the goal-conditioned action head: it needs goal_conditioned")
         if (self.dense_context or self.dense_moments) and self.loss.dense_radius <= 0:
             raise ValueError("dense_context and dense_moments are inputs of the dense grasp head: set dense_radius")
-        if self.max_std is not None and not math.exp(LOG_STD_MIN) < self.max_std <= math.exp(LOG_STD_MAX):
-            raise ValueError(f"max_std must be in (e^{LOG_STD_MIN:g}, e^{LOG_STD_MAX:g}], got {self.max_std}")
+        log_std_upper(self.max_std)  # raises for a bound outside TAC's range
 
     @property
     def encoder(self) -> pointnet2.PointNetConfig:
@@ -66,7 +64,7 @@ class AgentConfig:
     def actor(self) -> Actor:
         return Actor(self.encoder, goal_conditioned=self.goal_conditioned, dense_goals=self.loss.dense_radius > 0,
                      dense_context=self.dense_context, dense_moments=self.dense_moments,
-                     log_std_max=LOG_STD_MAX if self.max_std is None else math.log(self.max_std))
+                     log_std_max=log_std_upper(self.max_std))
 
     @property
     def critic(self) -> Critic:

@@ -21,6 +21,15 @@ GOAL_DIM = 7  # [qw, qx, qy, qz, tx, ty, tz]
 ACTION_SCALE = (0.06, 0.06, 0.06, math.pi / 6, math.pi / 6, math.pi / 6)  # m, rad
 LOG_STD_MIN, LOG_STD_MAX = -20.0, 2.0  # TAC's range, reached through a tanh
 
+
+def log_std_upper(max_std: float | None) -> float:
+    """The upper end of the actor's log-std range for an upper bound `max_std` on its std (None: TAC's)."""
+    if max_std is None:
+        return LOG_STD_MAX
+    if not math.exp(LOG_STD_MIN) < max_std <= math.exp(LOG_STD_MAX):
+        raise ValueError(f"max-std must be in (e^{LOG_STD_MIN:g}, e^{LOG_STD_MAX:g}], got {max_std}")
+    return math.log(max_std)
+
 TIME_SCALE = 30.0  # steps: the remaining-steps input of the goal-conditioned action head is divided by this
 
 # GA-DDPG's 6 gripper control points in the hand frame (`ga_ddpg.md` §5.1), metres.

@@ -18,7 +18,7 @@ from gatac_jax.config import EnvConfig
 from gatac_jax.learn.agent import AgentConfig
 from gatac_jax.learn.augment import MODES as AUGMENT_MODES
 from gatac_jax.learn.losses import Hyper, LossConfig
-from gatac_jax.learn.networks import LOG_STD_MAX, LOG_STD_MIN
+from gatac_jax.learn.networks import log_std_upper
 from gatac_jax.learn.pointnet2 import PRESETS
 from gatac_jax.sim.camera import parse_camera
 
@@ -186,8 +186,7 @@ class TrainConfig:
         need(self.preset in PRESETS, f"preset must be one of {sorted(PRESETS)}; got {self.preset!r}")
         need(self.q > 0, f"q must be > 0, got {self.q}")
         need(self.alpha >= 0, f"alpha must be >= 0, got {self.alpha}")
-        need(self.max_std is None or math.exp(LOG_STD_MIN) < self.max_std <= math.exp(LOG_STD_MAX),
-             f"max-std must be in (e^{LOG_STD_MIN:g}, e^{LOG_STD_MAX:g}], got {self.max_std}")
+        log_std_upper(self.max_std)  # raises ValueError for a bound outside TAC's range
         need(0.0 <= self.lam <= 1.0, f"lam must be in [0, 1], got {self.lam}")
         need(self.aux_weight >= 0, f"aux-weight must be >= 0, got {self.aux_weight}")
         need(self.encoder_lr > 0 and self.head_lr > 0, "encoder-lr and head-lr must be > 0")
