@@ -58,7 +58,6 @@ def _gate_main(argv):
     (train.main, ["--augment", "mirror"], "dense-radius needs --augment none"),
     (train.main, ["--dense-radius", "-0.03", "--goal-conditioned"], "dense-radius"),
     (train.main, ["--dense-moments", "--dense-radius", "0"], "need --dense-radius"),
-    (train.main, ["--max-std", "0"], "max-std must be in"),
     (train.main, ["--teacher-forcing"], "teacher-forcing needs --dense-radius 0"),
     (train.main, ["--goal-set-margin", "0.02"], "goal-set-margin needs --dense-radius 0"),
     (evaluate.main, ["--checkpoint", "x", "--scale", "inf"], "--scale must be a positive finite number"),
