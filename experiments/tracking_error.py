@@ -16,7 +16,7 @@ import numpy as np
 from gatac_jax.config import EnvConfig
 from gatac_jax.env.grasp import GraspEnv
 from gatac_jax.jax_setup import enable_compilation_cache
-from gatac_jax.sim import control, geometry, objects
+from gatac_jax.sim import control, geometry, object_spec
 
 
 def main():
@@ -26,7 +26,7 @@ def main():
     parser.add_argument("--seed", type=int, default=1)
     args = parser.parse_args()
     enable_compilation_cache()
-    env = GraspEnv(objects.TEST_BOX, EnvConfig(camera=None, grasp_trigger=False))
+    env = GraspEnv(object_spec.TEST_BOX, EnvConfig(camera=None, grasp_trigger=False))
     reset, step = jax.jit(jax.vmap(env.reset)), jax.jit(jax.vmap(env.step))
     pose = jax.jit(jax.vmap(lambda d: control.hand_pose(d, env.index)))
     state = reset(jax.random.split(jax.random.PRNGKey(args.seed), args.batch))

@@ -55,10 +55,10 @@ def bench_env(batch: int, steps: int, camera_name: str = "none", seed: int = 0, 
     from gatac_jax.config import EnvConfig
     from gatac_jax.env.grasp import AutoReset, GraspEnv
     from gatac_jax.objects import library
-    from gatac_jax.sim import objects
+    from gatac_jax.sim import object_spec
 
     cam = parse_camera(camera_name)
-    objs = objects.TEST_BOX if objects_name == "box" else library.object_set(objects_name)
+    objs = object_spec.TEST_BOX if objects_name == "box" else library.object_set(objects_name)
     env = AutoReset(GraspEnv(objs, EnvConfig(camera=cam)))
     limits = jnp.array([env.config.max_translation] * 3 + [env.config.max_rotation] * 3)
 

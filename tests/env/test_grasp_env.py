@@ -8,7 +8,7 @@ import pytest
 from gatac_jax.config import EnvConfig
 from gatac_jax.env import oracle
 from gatac_jax.env.grasp import CLOSE, LIFT, POLICY, AutoReset, GraspEnv, scripted_tail
-from gatac_jax.sim import control, geometry, objects
+from gatac_jax.sim import control, geometry, object_spec
 from gatac_jax.sim.camera import CameraConfig
 from gatac_jax.sim.scene import TABLE_TOP_Z
 
@@ -36,12 +36,12 @@ class Compiled:
 
 @pytest.fixture(scope="module")
 def box():
-    return Compiled(objects.TEST_BOX)
+    return Compiled(object_spec.TEST_BOX)
 
 
 @pytest.fixture(scope="module")
 def can():
-    return Compiled(objects.TEST_CAN)
+    return Compiled(object_spec.TEST_CAN)
 
 
 def run_oracle(c: Compiled, state, grasp_fn):
@@ -62,7 +62,7 @@ def test_reset_places_object_on_table_and_hand_looking_at_it(box):
     obj_pos, obj_quat = np.asarray(obj_pos), np.asarray(obj_quat)
     assert np.all((obj_pos[:, 0] >= 0.40) & (obj_pos[:, 0] <= 0.45))
     assert np.all(np.abs(obj_pos[:, 1]) <= 0.125)
-    np.testing.assert_allclose(obj_pos[:, 2], TABLE_TOP_Z + objects.TEST_BOX.rest_height, atol=1e-6)
+    np.testing.assert_allclose(obj_pos[:, 2], TABLE_TOP_Z + object_spec.TEST_BOX.rest_height, atol=1e-6)
     np.testing.assert_allclose(np.abs(obj_quat[:, 1:3]), 0.0, atol=1e-6)  # yaw only
     assert bool(state.info["reset_ok"].all())
     hand_pos, hand_rot = map(np.asarray, box.hand_pose(state.data))
@@ -222,4 +222,4 @@ def test_no_nan_in_200_random_episodes(box):
 
 def test_non_multiple_control_period_is_rejected():
     with pytest.raises(ValueError, match="not a multiple"):
-        GraspEnv(objects.TEST_BOX, EnvConfig(control_dt=0.1234, camera=None))
+        GraspEnv(object_spec.TEST_BOX, EnvConfig(control_dt=0.1234, camera=None))

@@ -14,7 +14,7 @@ from gatac_jax.expert import grasps
 from gatac_jax.expert.policy import Expert, ExpertConfig, hand_point_distance
 from gatac_jax.expert.rollout import DartConfig, expert_episodes
 from gatac_jax.learn.losses import CONTROL_POINTS_ROTZ, goal_control_points
-from gatac_jax.sim import control, objects
+from gatac_jax.sim import control, object_spec
 from gatac_jax.sim.geometry import quat_wxyz_to_matrix
 from gatac_jax.training.episodes import training_episodes
 from gatac_jax.sim.camera import CameraConfig
@@ -27,8 +27,8 @@ EXPERT = ExpertConfig(reach_steps=8)
 
 @pytest.fixture(scope="module")
 def setup():
-    env = GraspEnv(objects.TEST_BOX, CONFIG)
-    gs = grasps.sample_grasps(objects.TEST_BOX)
+    env = GraspEnv(object_spec.TEST_BOX, CONFIG)
+    gs = grasps.sample_grasps(object_spec.TEST_BOX)
     expert = Expert(env, gs.poses[None], np.ones((1, len(gs)), bool), EXPERT)
     run = jax.jit(lambda keys, p: expert_episodes(env, expert, keys, jnp.zeros(BATCH, jnp.int32),
                                                   DartConfig(enabled=True), p))
@@ -91,8 +91,8 @@ def test_expert_labels_states_it_did_not_visit(setup):
 
 
 def _quat_matrix(q):
-    from gatac_jax.sim.objects import _quat_to_matrix
-    return _quat_to_matrix(np.asarray(q, dtype=np.float64))
+    from gatac_jax.sim.object_spec import quat_to_matrix
+    return quat_to_matrix(np.asarray(q, dtype=np.float64))
 
 
 def test_grasp_choice_prefers_reachable_then_small_turns_over_distance():

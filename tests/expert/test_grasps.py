@@ -5,17 +5,17 @@ import pytest
 
 from gatac_jax.expert import grasps
 from gatac_jax.objects import surface
-from gatac_jax.sim import objects
+from gatac_jax.sim import object_spec
 
 
 @pytest.fixture(scope="module")
 def box_grasps():
-    return grasps.sample_grasps(objects.TEST_BOX, seed=0)
+    return grasps.sample_grasps(object_spec.TEST_BOX, seed=0)
 
 
 def test_box_grasps_close_on_opposite_faces(box_grasps):
     """The 5 x 5 x 10 cm box can only be held across x or y (5 cm); the 10 cm height exceeds the opening."""
-    obj = objects.TEST_BOX
+    obj = object_spec.TEST_BOX
     assert len(box_grasps) >= 50
     half = np.asarray(obj.parts[0].size)
     for pose, span in zip(box_grasps.poses, box_grasps.spans):
@@ -33,7 +33,7 @@ def test_box_grasps_close_on_opposite_faces(box_grasps):
 
 
 def test_box_grasps_are_collision_free_and_clear_the_table(box_grasps):
-    obj = objects.TEST_BOX
+    obj = object_spec.TEST_BOX
     pts, _ = surface.sample_surface(obj, 4000, np.random.default_rng(1))
     corners, palm_ends, palm_r = grasps.hand_corner_points()
     for pose in box_grasps.poses:
@@ -59,5 +59,5 @@ def test_approaches_are_top_down_or_horizontal_and_come_in_flipped_pairs(box_gra
 
 
 def test_an_object_wider_than_the_gripper_gets_no_grasp():
-    wide = objects.box("wide_cube", (0.06, 0.06, 0.06), mass=0.5)
+    wide = object_spec.box("wide_cube", (0.06, 0.06, 0.06), mass=0.5)
     assert len(grasps.sample_grasps(wide)) == 0

@@ -73,5 +73,5 @@ def test_camera_points_lie_on_each_env_s_own_object(mixed):
 
 
 def _quat_matrix(q):
-    from gatac_jax.sim.objects import _quat_to_matrix
-    return _quat_to_matrix(np.asarray(q, dtype=np.float64))
+    from gatac_jax.sim.object_spec import quat_to_matrix
+    return quat_to_matrix(np.asarray(q, dtype=np.float64))

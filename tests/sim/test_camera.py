@@ -10,16 +10,16 @@ from mujoco import mjx
 from gatac_jax.config import EnvConfig
 from gatac_jax.env import oracle, pointcloud
 from gatac_jax.env.grasp import CLOSE, POLICY, GraspEnv
-from gatac_jax.sim import camera, geometry, objects, scene
+from gatac_jax.sim import camera, geometry, object_spec, scene
 from gatac_jax.sim.camera import CameraConfig
 
 CAM = CameraConfig(48, 48)
-HALF = np.array(objects.TEST_BOX.parts[0].size)
+HALF = np.array(object_spec.TEST_BOX.parts[0].size)
 
 
 @pytest.fixture(scope="module")
 def box_env():
-    return GraspEnv(objects.TEST_BOX, EnvConfig(horizon=4, camera=CAM))
+    return GraspEnv(object_spec.TEST_BOX, EnvConfig(horizon=4, camera=CAM))
 
 
 def looking_state(env, hand_offset, key=0):
@@ -58,7 +58,7 @@ def test_box_points_lie_on_its_visible_faces(box_env, offset):
 def test_an_interposed_geom_occludes_the_object(box_env):
     state = looking_state(box_env, (-0.15, 0.0, 0.25))
     obj_pos, _ = box_env.object_pose(state.data)
-    spec = scene.build_spec(objects.TEST_BOX)
+    spec = scene.build_spec(object_spec.TEST_BOX)
     # A plate halfway between camera and object, visible to rays (group 0), colliding with nothing.
     hand_pos = np.asarray(state.data.xpos[box_env.index.hand_body])
     centre = 0.5 * (hand_pos + np.asarray(obj_pos))

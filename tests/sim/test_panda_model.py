@@ -5,12 +5,12 @@ import mujoco
 import numpy as np
 import pytest
 
-from gatac_jax.sim import objects, panda_dh, scene
+from gatac_jax.sim import object_spec, panda_dh, scene
 
 
 @pytest.fixture(scope="module")
 def model_and_index():
-    return scene.build_model(objects.TEST_BOX)
+    return scene.build_model(object_spec.TEST_BOX)
 
 
 def test_forward_kinematics_matches_dh_table(model_and_index):

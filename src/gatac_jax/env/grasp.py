@@ -30,7 +30,7 @@ from gatac_jax.config import EnvConfig
 from gatac_jax.env import pointcloud
 from gatac_jax.sim import camera, control, geometry, object_table, panda_dh
 from gatac_jax.sim.ik import dls_ik
-from gatac_jax.sim.objects import ObjectSpec
+from gatac_jax.sim.object_spec import ObjectSpec
 from gatac_jax.sim.scene import READY_QPOS, ROBOT_BASE_POS, TABLE_TOP_Z, build_model, put_model
 
 POLICY, CLOSE, LIFT = 0, 1, 2

@@ -17,7 +17,7 @@ import dataclasses
 import numpy as np
 
 from gatac_jax.objects.surface import sample_surface, signed_distance
-from gatac_jax.sim.objects import ObjectSpec
+from gatac_jax.sim.object_spec import ObjectSpec
 
 TCP_OFFSET = 0.1034  # m along hand z (MJCF site "tcp")
 MAX_SPAN = 0.07  # m between contacts: the 0.08 m opening minus clearance for the pads

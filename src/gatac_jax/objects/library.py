@@ -24,7 +24,7 @@ import numpy as np
 
 from gatac_jax.objects import procedural, ycb
 from gatac_jax.objects.mesh_import import import_objects, mesh_files
-from gatac_jax.sim.objects import ObjectSpec, Part
+from gatac_jax.sim.object_spec import ObjectSpec, Part
 
 log = logging.getLogger(__name__)
 

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
-from gatac_jax.sim.objects import ObjectSpec, Part
+from gatac_jax.sim.object_spec import ObjectSpec, Part
 
 MESH_SUFFIXES = (".obj", ".stl", ".ply", ".glb", ".gltf")
 MAX_HULL_VERTICES = 32

@@ -14,7 +14,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from gatac_jax.sim.objects import ObjectSpec, Part
+from gatac_jax.sim.object_spec import ObjectSpec, Part
 
 MAX_GRASP_WIDTH = 0.075  # m: the widest span the 0.08 m gripper is asked to close on
 DENSITY = (150.0, 700.0)  # kg/m^3, solid household goods (filled boxes, cans); walls use the same range

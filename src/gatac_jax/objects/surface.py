@@ -6,7 +6,7 @@ import numpy as np
 import scipy.spatial
 import trimesh
 
-from gatac_jax.sim.objects import ObjectSpec, Part, _quat_to_matrix
+from gatac_jax.sim.object_spec import ObjectSpec, Part, quat_to_matrix
 
 
 def part_mesh(part: Part) -> trimesh.Trimesh:
@@ -20,7 +20,7 @@ def part_mesh(part: Part) -> trimesh.Trimesh:
     else:
         mesh = trimesh.convex.convex_hull(np.asarray(part.vertices))
     transform = np.eye(4)
-    transform[:3, :3] = _quat_to_matrix(np.asarray(part.quat, dtype=np.float64))
+    transform[:3, :3] = quat_to_matrix(np.asarray(part.quat, dtype=np.float64))
     transform[:3, 3] = part.pos
     return mesh.apply_transform(transform)
 
@@ -32,7 +32,7 @@ def object_mesh(obj: ObjectSpec) -> trimesh.Trimesh:
 
 def signed_distance_to_part(part: Part, points: np.ndarray) -> np.ndarray:
     """Signed distance (m, negative inside) of object-frame `points` (N, 3) to one part (exact for primitives)."""
-    rot = _quat_to_matrix(np.asarray(part.quat, dtype=np.float64))
+    rot = quat_to_matrix(np.asarray(part.quat, dtype=np.float64))
     local = (points - np.asarray(part.pos)) @ rot  # into the part frame
     s = np.asarray(part.size)
     if part.kind == "box":

@@ -13,7 +13,7 @@ published dimensions, which `tests/objects` checks to 2 mm.
 from __future__ import annotations
 
 from gatac_jax.objects.procedural import _foot, _open_container
-from gatac_jax.sim.objects import ObjectSpec, Part
+from gatac_jax.sim.object_spec import ObjectSpec, Part
 
 # name: (published dimensions in mm as (x, y, z) with z up, mass in g)
 PUBLISHED = {

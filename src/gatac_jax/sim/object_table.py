@@ -24,7 +24,7 @@ import mujoco
 import numpy as np
 from mujoco import mjx
 
-from gatac_jax.sim.objects import ObjectSpec, Part
+from gatac_jax.sim.object_spec import ObjectSpec, Part
 from gatac_jax.sim.scene import add_object_body
 
 BATCHABLE_KINDS = ("box", "capsule", "sphere")

@@ -13,7 +13,7 @@ import mujoco
 import numpy as np
 from mujoco import mjx
 
-from gatac_jax.sim.objects import ObjectSpec
+from gatac_jax.sim.object_spec import ObjectSpec
 
 ASSET_DIR = Path(__file__).resolve().parents[3] / "assets" / "panda_mjcf"
 SCENE_XML = ASSET_DIR / "scene.xml"

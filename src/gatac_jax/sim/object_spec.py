@@ -1,4 +1,5 @@
-"""Target objects as unions of primitive parts (boxes, capsules, spheres).
+"""The description of a target object: `ObjectSpec`, a union of primitive `Part`s (boxes, capsules, spheres, convex
+meshes), with constructors of one-part objects and the two test shapes.
 
 MJX collides and ray-casts these primitives cheaply against the gripper's boxes and capsules and the table
 (`mjx_notes.md` §4-5); cylinders are avoided because MJX has neither cylinder-box collisions nor cylinder rays.
@@ -45,7 +46,7 @@ class Part:
 
     def lowest_z(self) -> float:
         """Lowest z (m) of the part in the object frame."""
-        rot = _quat_to_matrix(np.asarray(self.quat, dtype=np.float64))
+        rot = quat_to_matrix(np.asarray(self.quat, dtype=np.float64))
         pos = np.asarray(self.pos, dtype=np.float64)
         if self.kind == "box":
             # The lowest corner: project the half extents onto world z.
@@ -83,7 +84,9 @@ class ObjectSpec:
         return self.mass / sum(p.volume() for p in self.parts)
 
 
-def _quat_to_matrix(q: np.ndarray) -> np.ndarray:
+def quat_to_matrix(q: np.ndarray) -> np.ndarray:
+    """(4,) wxyz quaternion (need not be unit) -> (3, 3) rotation matrix, in numpy float64: the host-side twin of
+    `geometry.quat_wxyz_to_matrix`, for parts' and objects' quaternions outside jitted code."""
     w, x, y, z = q / np.linalg.norm(q)
     return np.array(
         [
