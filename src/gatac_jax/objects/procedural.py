@@ -26,9 +26,10 @@ def _yaw_quat(yaw: float) -> tuple[float, float, float, float]:
     return (math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2))
 
 
-def _foot(radius: float, bottom: float) -> Part:
+def capsule_foot(radius: float, bottom: float) -> Part:
     """A flat box foot under a vertical capsule of `radius` whose lowest point is at z = `bottom`: the capsule alone
-    would balance on its hemisphere. Half width 0.6 r keeps the foot's top corners inside the hemisphere."""
+    would balance on its hemisphere. Half width 0.6 r keeps the foot's top corners inside the hemisphere. (Also the
+    foot of the YCB proxies' cans, `ycb.py`.)"""
     half_h = 0.2 * radius
     return Part("box", (0.6 * radius, 0.6 * radius, half_h), pos=(0.0, 0.0, bottom + half_h))
 
@@ -46,7 +47,7 @@ def can(rng: np.random.Generator) -> tuple[Part, ...]:
     r = rng.uniform(0.02, MAX_GRASP_WIDTH / 2)
     height = rng.uniform(3.2 * r, 0.20)  # a cylindrical band of >= 1.2 r between the domes, for the pads
     half = height / 2 - r
-    return (Part("capsule", (r, half, 0.0)), _foot(r, -height / 2))
+    return (Part("capsule", (r, half, 0.0)), capsule_foot(r, -height / 2))
 
 
 def bottle(rng: np.random.Generator) -> tuple[Part, ...]:
@@ -59,11 +60,12 @@ def bottle(rng: np.random.Generator) -> tuple[Part, ...]:
     neck_half = neck_len / 2
     neck_z = body_h / 2 - 0.5 * r + neck_half  # the neck starts inside the body's top dome
     return (Part("capsule", (r, body_half, 0.0)), Part("capsule", (neck_r, neck_half, 0.0), pos=(0, 0, neck_z)),
-            _foot(r, -body_h / 2))
+            capsule_foot(r, -body_h / 2))
 
 
-def _open_container(outer_x: float, outer_y: float, height: float, wall: float) -> tuple[Part, ...]:
-    """A floor plate and four walls (the open top a camera can look into); the frame origin at the centre."""
+def open_container(outer_x: float, outer_y: float, height: float, wall: float) -> tuple[Part, ...]:
+    """A floor plate and four walls, `outer_x` x `outer_y` x `height` m outside with walls `wall` m thick (the open
+    top a camera can look into); the frame origin at the centre. (Also the YCB proxies' bowl and mug, `ycb.py`.)"""
     hx, hy, hz, t = outer_x / 2, outer_y / 2, height / 2, wall / 2
     floor = Part("box", (hx, hy, t), pos=(0.0, 0.0, -hz + t))
     walls = (
@@ -78,14 +80,14 @@ def _open_container(outer_x: float, outer_y: float, height: float, wall: float) 
 def bowl(rng: np.random.Generator) -> tuple[Part, ...]:
     """A bowl (square, as boxes allow): 10-17 cm across, 4-8 cm tall, grasped on its rim."""
     side = rng.uniform(0.10, 0.17)
-    return _open_container(side, side * rng.uniform(0.85, 1.0), rng.uniform(0.04, 0.08), rng.uniform(0.004, 0.008))
+    return open_container(side, side * rng.uniform(0.85, 1.0), rng.uniform(0.04, 0.08), rng.uniform(0.004, 0.008))
 
 
 def mug(rng: np.random.Generator) -> tuple[Part, ...]:
     """A mug (square cup) with a handle bar on one side."""
     side = rng.uniform(0.06, 0.09)
     height = rng.uniform(0.07, 0.11)
-    cup = _open_container(side, side, height, rng.uniform(0.004, 0.007))
+    cup = open_container(side, side, height, rng.uniform(0.004, 0.007))
     handle = Part("box", (0.006, 0.006, 0.3 * height), pos=(side / 2 + 0.012, 0.0, 0.05 * height))
     return cup + (handle,)
 

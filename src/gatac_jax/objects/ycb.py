@@ -12,7 +12,7 @@ published dimensions, which `tests/objects` checks to 2 mm.
 
 from __future__ import annotations
 
-from gatac_jax.objects.procedural import _foot, _open_container
+from gatac_jax.objects.procedural import capsule_foot, open_container
 from gatac_jax.sim.object_spec import ObjectSpec, Part
 
 # name: (published dimensions in mm as (x, y, z) with z up, mass in g)
@@ -35,7 +35,7 @@ def _box(dims_m) -> tuple[Part, ...]:
 
 def _can(dims_m) -> tuple[Part, ...]:
     r, height = dims_m[0] / 2, dims_m[2]
-    return (Part("capsule", (r, height / 2 - r, 0.0)), _foot(r, -height / 2))
+    return (Part("capsule", (r, height / 2 - r, 0.0)), capsule_foot(r, -height / 2))
 
 
 def _bottle(dims_m, cap_height: float, cap_radius: float, cap_offset_y: float) -> tuple[Part, ...]:
@@ -51,7 +51,7 @@ def _bottle(dims_m, cap_height: float, cap_radius: float, cap_offset_y: float) -
 def _mug(dims_m) -> tuple[Part, ...]:
     # The 80 mm include no handle in this proxy: the handle bar adds 18 mm on +x beyond the published extent.
     x, y, z = dims_m
-    return _open_container(x, y, z, 0.005) + (Part("box", (0.006, 0.006, 0.3 * z), pos=(x / 2 + 0.012, 0, 0)),)
+    return open_container(x, y, z, 0.005) + (Part("box", (0.006, 0.006, 0.3 * z), pos=(x / 2 + 0.012, 0, 0)),)
 
 
 def _parts(name: str, dims_m) -> tuple[Part, ...]:
@@ -62,7 +62,7 @@ def _parts(name: str, dims_m) -> tuple[Part, ...]:
     if name == "021_bleach_cleanser":
         return _bottle(dims_m, cap_height=0.05, cap_radius=0.016, cap_offset_y=0.025)
     if name == "024_bowl":
-        return _open_container(dims_m[0], dims_m[1], dims_m[2], 0.005)
+        return open_container(dims_m[0], dims_m[1], dims_m[2], 0.005)
     if name == "025_mug":
         return _mug(dims_m)
     return _box(dims_m)
