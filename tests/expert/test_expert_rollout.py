@@ -10,7 +10,7 @@ import pytest
 
 from gatac_jax.config import EnvConfig
 from gatac_jax.env.grasp import GraspEnv
-from gatac_jax.expert import grasps
+from gatac_jax.objects import grasps
 from gatac_jax.expert.policy import Expert, ExpertConfig, hand_point_distance
 from gatac_jax.expert.rollout import DartConfig, expert_episodes
 from gatac_jax.learn.losses import CONTROL_POINTS_ROTZ, goal_control_points

@@ -1,1 +1,2 @@
-"""The expert (OMG-Planner's role): per-object grasp sets and a batched, jittable grasp-and-approach policy."""
+"""The expert (OMG-Planner's role): a batched, jittable grasp-and-approach policy over the objects' grasp sets
+(`objects/grasps.py`), its rollouts (DART) and the expert gate (`__main__`)."""

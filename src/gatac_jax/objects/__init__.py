@@ -1,1 +1,2 @@
-"""Target objects: the procedural training distribution, the YCB proxies, mesh import and the cached library."""
+"""Target objects: the procedural training distribution, the YCB proxies, mesh import, surfaces, grasp sets and the
+cached library."""

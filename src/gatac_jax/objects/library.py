@@ -1,6 +1,6 @@
 """Named object sets ("train", "ycb", a mesh path) with an on-disk cache of everything costly to build.
 
-The cache file of a set holds its object specs and their grasp sets (`expert/grasps.py`); it is keyed by the set's
+The cache file of a set holds its object specs and their grasp sets (`grasps.py`); it is keyed by the set's
 recipe and `CACHE_VERSION`, written atomically (a temporary file renamed into place), and rebuilt when missing or
 unreadable. The folder is `$GATAC_JAX_CACHE/objects` (default `~/.cache/gatac_jax/objects`).
 """
@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from gatac_jax.objects import procedural, ycb
+from gatac_jax.objects.grasps import MAX_CANDIDATES, sample_grasps
 from gatac_jax.objects.mesh_import import import_objects, mesh_files
 from gatac_jax.sim.object_spec import ObjectSpec, Part
 
@@ -127,9 +128,6 @@ class ObjectLibrary:
 
 
 def _grasps_of(obj: ObjectSpec, max_grasps: int = MAX_GRASPS) -> np.ndarray:
-    # A local import: the expert package builds on this package's objects.
-    from gatac_jax.expert.grasps import MAX_CANDIDATES, sample_grasps
-
     # Denser sets draw from proportionally more candidates, so that they are not the same pool spread thinner.
     candidates = MAX_CANDIDATES * max(1, max_grasps // MAX_GRASPS)
     return sample_grasps(obj, max_grasps=max_grasps, max_candidates=candidates).poses

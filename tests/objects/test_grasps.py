@@ -3,8 +3,7 @@
 import numpy as np
 import pytest
 
-from gatac_jax.expert import grasps
-from gatac_jax.objects import surface
+from gatac_jax.objects import grasps, surface
 from gatac_jax.sim import object_spec
 
 
