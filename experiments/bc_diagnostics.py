@@ -643,7 +643,8 @@ def study_dense(args) -> None:
     import optax
 
     from gatac_jax.learn import losses, pointnet2
-    from gatac_jax.learn.networks import CONTROL_POINTS_ROTZ, Actor, pose_control_points
+    from gatac_jax.learn.networks import Actor, pose_control_points
+    from gatac_jax.sim.gripper import CONTROL_POINTS_ROTZ
     from gatac_jax.objects import library
 
     run_config, carry = load_run(args.run)

@@ -7,6 +7,7 @@ import pytest
 
 from gatac_jax.learn import agent, losses, pointnet2, replay
 from gatac_jax.learn.losses import Hyper, LossConfig
+from gatac_jax.sim import gripper
 
 from synthetic import NUM_POINTS, synthetic_batch
 
@@ -22,9 +23,9 @@ def test_point_matching_is_zero_for_equal_poses_and_l1_otherwise():
 
 
 def test_rotz_control_points_lie_on_the_finger_axis():
-    np.testing.assert_allclose(losses.CONTROL_POINTS_ROTZ[2], [0.0, -0.053, 0.075], atol=1e-7)
+    np.testing.assert_allclose(gripper.CONTROL_POINTS_ROTZ[2], [0.0, -0.053, 0.075], atol=1e-7)
     identity_goal = jnp.array([[1.0, 0, 0, 0, 0, 0, 0]])
-    np.testing.assert_allclose(losses.goal_control_points(identity_goal)[0], losses.CONTROL_POINTS_ROTZ, atol=1e-7)
+    np.testing.assert_allclose(losses.goal_control_points(identity_goal)[0], gripper.CONTROL_POINTS_ROTZ, atol=1e-7)
 
 
 def test_unknown_algorithm_is_rejected():

@@ -13,7 +13,8 @@ from scipy.spatial.transform import Rotation
 
 from gatac_jax.learn import losses, tsallis
 from gatac_jax.learn.losses import Hyper, LossConfig
-from gatac_jax.learn.networks import ACTION_SCALE, CONTROL_POINTS, CONTROL_POINTS_ROTZ
+from gatac_jax.learn.networks import ACTION_SCALE
+from gatac_jax.sim.gripper import CONTROL_POINTS, CONTROL_POINTS_ROTZ
 
 from synthetic import synthetic_batch
 

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from gatac_jax.objects import grasps, surface
-from gatac_jax.sim import object_spec
+from gatac_jax.sim import gripper, object_spec
 
 
 @pytest.fixture(scope="module")
@@ -23,7 +23,7 @@ def test_box_grasps_close_on_opposite_faces(box_grasps):
         y = rot[:, 1]
         axis = int(np.argmax(np.abs(y)))
         assert axis in (0, 1) and abs(y[axis]) > np.cos(grasps.CONE_HALF_ANGLE)
-        tcp = origin + grasps.TCP_OFFSET * rot[:, 2]
+        tcp = origin + gripper.TCP_OFFSET * rot[:, 2]
         contacts = tcp[None] + np.array([-0.5, 0.5])[:, None] * span * y[None]
         # Both contacts on the box surface, on the two faces normal to that axis.
         assert np.abs(surface.signed_distance(obj, contacts)).max() < 2e-3

@@ -5,7 +5,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from gatac_jax.sim import object_spec, panda_dh, scene
+from gatac_jax.sim import gripper, object_spec, panda_dh, scene
 
 
 @pytest.fixture(scope="module")
@@ -71,3 +71,9 @@ def test_wrist_camera_looks_along_hand_z(model_and_index):
     offset = hand_rot.T @ (data.cam_xpos[cam] - data.xpos[index.hand_body])
     np.testing.assert_allclose(offset, [0.036, 0.0, 0.036], atol=1e-6)
     assert model.cam_fovy[cam] == pytest.approx(90.0)
+
+
+def test_tcp_offset_is_the_mjcf_tcp_site(model_and_index):
+    model, index = model_and_index
+    assert model.site_bodyid[index.tcp_site] == index.hand_body
+    np.testing.assert_allclose(model.site_pos[index.tcp_site], [0.0, 0.0, gripper.TCP_OFFSET], atol=1e-9)

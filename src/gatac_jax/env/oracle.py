@@ -12,9 +12,8 @@ import jax
 import jax.numpy as jnp
 
 from gatac_jax.sim import geometry
+from gatac_jax.sim.gripper import TCP_OFFSET
 from gatac_jax.sim.scene import ROBOT_BASE_POS
-
-TCP_OFFSET = 0.1034  # m along hand z, the point between the fingertips
 
 
 def oracle_action(

@@ -31,11 +31,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from gatac_jax.env.grasp import GraspEnv
-from gatac_jax.learn.losses import CONTROL_POINTS_ROTZ
 from gatac_jax.sim import control, geometry, panda_dh
+from gatac_jax.sim.gripper import CONTROL_POINTS_ROTZ
 from gatac_jax.sim.scene import ROBOT_BASE_POS
-
-TCP_OFFSET = 0.1034
 
 
 @dataclasses.dataclass(frozen=True)

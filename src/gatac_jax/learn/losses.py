@@ -28,9 +28,9 @@ import jax.numpy as jnp
 import optax
 
 from gatac_jax.learn import tsallis
-from gatac_jax.learn.networks import (ACTION_SCALE, CONTROL_POINTS, CONTROL_POINTS_ROTZ, hand_distance,
-                                      pose_control_points, squash)
+from gatac_jax.learn.networks import ACTION_SCALE, hand_distance, pose_control_points, squash
 from gatac_jax.sim.geometry import euler_sxyz_to_matrix, quat_wxyz_to_matrix
+from gatac_jax.sim.gripper import CONTROL_POINTS, CONTROL_POINTS_ROTZ
 
 Algorithm = Literal["bc", "ddpg", "tac"]
 

@@ -15,6 +15,7 @@ import jax.numpy as jnp
 
 from gatac_jax.learn.pointnet2 import CLOUD_SCALE, Centres, Groups, PointNet2, PointNetConfig, cloud_centroid
 from gatac_jax.sim.geometry import quat_wxyz_to_matrix
+from gatac_jax.sim.gripper import CONTROL_POINTS_ROTZ
 
 ACTION_DIM = 6
 GOAL_DIM = 7  # [qw, qx, qy, qz, tx, ty, tz]
@@ -32,13 +33,6 @@ def log_std_upper(max_std: float | None) -> float:
 
 TIME_SCALE = 30.0  # steps: the remaining-steps input of the goal-conditioned action head is divided by this
 
-# GA-DDPG's 6 gripper control points in the hand frame (`ga_ddpg.md` §5.1), metres.
-CONTROL_POINTS = jnp.array(
-    [[0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.053, 0.0, 0.075], [-0.053, 0.0, 0.075], [0.053, 0.0, 0.105],
-     [-0.053, 0.0, 0.105]]
-)
-# The 'rotz' variant for the goal losses: p -> Rz(-pi/2) p, fingers along hand +-y (where Franka's fingers slide).
-CONTROL_POINTS_ROTZ = CONTROL_POINTS @ jnp.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
 # A grasp's contact point: between the fingertips, the mean of the 4 finger control points (m along the approach).
 GRASP_DEPTH = 0.09
 DENSE_OFFSET_SCALE = 0.05  # m: a dense head's raw offset output of 1 moves its contact point this far from its centre

@@ -17,9 +17,8 @@ import dataclasses
 import numpy as np
 
 from gatac_jax.objects.surface import sample_surface, signed_distance
+from gatac_jax.sim.gripper import TCP_OFFSET
 from gatac_jax.sim.object_spec import ObjectSpec
-
-TCP_OFFSET = 0.1034  # m along hand z (MJCF site "tcp")
 MAX_SPAN = 0.07  # m between contacts: the 0.08 m opening minus clearance for the pads
 MIN_SPAN = 0.004
 CONE_HALF_ANGLE = np.radians(15.0)  # well inside friction 0.6-1.2 (atan 0.6 = 31 deg)
