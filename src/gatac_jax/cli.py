@@ -1,4 +1,5 @@
-"""The argument parser and types shared by the command-line entry points (train, evaluate, the expert gate, bench).
+"""The argument parser, types and log set-up shared by the command-line entry points (train, evaluate, the expert
+gate, bench).
 
 A bad argument is one line `<prog>: error: ...` with exit status 2; a bad output path fails when the arguments are
 parsed, not after the run whose results it was to hold.
@@ -7,6 +8,7 @@ parsed, not after the run whose results it was to hold.
 from __future__ import annotations
 
 import argparse
+import logging
 import os
 from pathlib import Path
 
@@ -29,3 +31,11 @@ def output_file(text: str) -> Path:
     if not os.access(folder, os.W_OK):
         raise argparse.ArgumentTypeError(f"folder {folder} is not writable (for {text})")
     return path
+
+
+def quiet_logging() -> None:
+    """Our progress at INFO; orbax (through absl) and the per-object grasp counts only at WARNING."""
+    logging.basicConfig(level=logging.WARNING, format="%(message)s")
+    logging.getLogger("gatac_jax").setLevel(logging.INFO)
+    logging.getLogger("gatac_jax.objects").setLevel(logging.WARNING)
+    logging.getLogger("absl").setLevel(logging.WARNING)

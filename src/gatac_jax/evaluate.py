@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from gatac_jax.cli import ArgumentParser, output_file
+from gatac_jax.cli import ArgumentParser, output_file, quiet_logging
 from gatac_jax.jax_setup import enable_compilation_cache
 
 EVAL_SEED_BASE = 123_456  # GA-DDPG's test-script seed; seed s of --seeds uses EVAL_SEED_BASE + s
@@ -61,9 +61,8 @@ def _evaluator(config, objects):
 def evaluate_run(run_dir: Path, step: int | None, objects, episodes: int, seeds: int,
                  num_envs: int | None) -> dict:
     """Gate-shaped results of one run: {objects: {name: {success, std, episodes}}, overall, overall_std, ...}."""
-    from gatac_jax.train import run_key
     from gatac_jax.training import checkpoint
-    from gatac_jax.training.trainer import init_carry
+    from gatac_jax.training.trainer import init_carry, run_key
 
     config, progress, step = checkpoint.load_config(run_dir, step)
     carry = checkpoint.restore_carry(run_dir, init_carry(config), step)
@@ -108,8 +107,6 @@ def _label(run_dir: Path, taken: set[str]) -> str:
 
 def main(argv=None) -> int:
     args = parse_args(sys.argv[1:] if argv is None else argv)
-    from gatac_jax.train import quiet_logging
-
     quiet_logging()
     enable_compilation_cache()
     from gatac_jax.objects import library

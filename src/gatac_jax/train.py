@@ -12,7 +12,6 @@ With no arguments it runs the `cpu` preset, sized for ~30 minutes on 2 CPU cores
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import functools
 import json
 import logging
@@ -181,14 +180,6 @@ def parse_args(argv: list[str]) -> tuple[argparse.Namespace, TrainConfig]:
     return args, config
 
 
-def quiet_logging() -> None:
-    """Our progress at INFO; orbax (through absl) and the per-object grasp counts only at WARNING."""
-    logging.basicConfig(level=logging.WARNING, format="%(message)s")
-    logging.getLogger("gatac_jax").setLevel(logging.INFO)
-    logging.getLogger("gatac_jax.objects").setLevel(logging.WARNING)
-    logging.getLogger("absl").setLevel(logging.WARNING)
-
-
 def _fail(message: str) -> int:
     print(f"error: {message}", file=sys.stderr)
     return 2
@@ -204,7 +195,7 @@ def interruptible() -> None:
 def main(argv: list[str] | None = None) -> int:
     args, config = parse_args(sys.argv[1:] if argv is None else argv)
     interruptible()
-    quiet_logging()
+    cli.quiet_logging()
     enable_compilation_cache()
     from gatac_jax.objects.mesh_import import MeshImportError
     from gatac_jax.training import checkpoint
@@ -237,16 +228,11 @@ def main(argv: list[str] | None = None) -> int:
 def trainer_for(config: TrainConfig):
     """The Trainer of `config` (objects loaded, programs jitted), one per config in a process: runs that differ
     only in their length or schedule (a resumed run, the tests) reuse its compiled programs instead of tracing
-    again. Call with `run_key(config)`."""
+    again. Call with `run_key(config)` (`training/trainer.py`)."""
     from gatac_jax.training.trainer import Trainer
 
     lib, eval_objects = _load_objects(config)
     return Trainer(config, lib, eval_objects)
-
-
-def run_key(config: TrainConfig) -> TrainConfig:
-    """`config` with the fields that do not change the compiled programs set to fixed values."""
-    return dataclasses.replace(config, updates=1, eval_episodes=1, checkpoint_every=1)
 
 
 def _load_objects(config: TrainConfig):
@@ -266,7 +252,7 @@ def _train(args, config: TrainConfig, run_dir: Path, start_progress: dict) -> in
     from gatac_jax.training import checkpoint
     from gatac_jax.training.logs import MetricsLog, plot_learning_curve
     from gatac_jax.training.progress import Progress
-    from gatac_jax.training.trainer import init_carry
+    from gatac_jax.training.trainer import init_carry, run_key
     t_setup = time.perf_counter()
     trainer = trainer_for(run_key(config))
     carry = init_carry(config)

@@ -67,6 +67,13 @@ def make_act(config: TrainConfig, actor_params: Any, deterministic: bool) -> epi
     return act
 
 
+def run_key(config: TrainConfig) -> TrainConfig:
+    """`config` with the fields that do not change the compiled programs of this module (the iteration, the policy
+    evaluation) set to fixed values: a cache key under which runs that differ only in length or schedule share one
+    `Trainer` or `PolicyEvaluator`."""
+    return dataclasses.replace(config, updates=1, eval_episodes=1, checkpoint_every=1)
+
+
 def init_carry(config: TrainConfig) -> Carry:
     """A fresh carry: initial parameters (targets as copies), empty buffers, the run's PRNG key, iteration 0."""
     key, k_agent = jax.random.split(jax.random.PRNGKey(config.seed))
