@@ -60,7 +60,7 @@ def bench_env(batch: int, steps: int, camera_name: str = "none", seed: int = 0, 
     cam = parse_camera(camera_name)
     objs = object_spec.TEST_BOX if objects_name == "box" else library.object_set(objects_name)
     env = AutoReset(GraspEnv(objs, EnvConfig(camera=cam)))
-    limits = jnp.array([env.config.max_translation] * 3 + [env.config.max_rotation] * 3)
+    limits = jnp.array(env.config.action_limits)
 
     @jax.jit
     def run(state, key):

@@ -68,6 +68,12 @@ class EnvConfig:
             raise ValueError(f"reset_candidates must be >= 1, got {self.reset_candidates}")
 
     @property
+    def action_limits(self) -> tuple[float, float, float, float, float, float]:
+        """Per-step bounds of the 6-D action [dx, dy, dz, rx, ry, rz]: `max_translation` m thrice, then
+        `max_rotation` rad thrice."""
+        return (self.max_translation,) * 3 + (self.max_rotation,) * 3
+
+    @property
     def steps_per_episode(self) -> int:
         """Env steps of the longest episode: the policy horizon, then the close, then the lift."""
         return self.horizon + self.close_steps + self.lift_steps

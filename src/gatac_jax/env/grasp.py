@@ -236,7 +236,7 @@ class GraspEnv:
         phase = info["phase"]
         in_policy, in_close, in_lift = phase == POLICY, phase == CLOSE, phase == LIFT
 
-        limits = jnp.array([cfg.max_translation] * 3 + [cfg.max_rotation] * 3)
+        limits = jnp.array(cfg.action_limits)
         action = jnp.clip(jnp.nan_to_num(action), -limits, limits)
         pos, rot = control.hand_pose(data, idx)
         policy_pos, policy_rot = geometry.apply_delta_pose(pos, rot, action)

@@ -13,13 +13,15 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
+from gatac_jax.config import EnvConfig
 from gatac_jax.learn.pointnet2 import CLOUD_SCALE, Centres, Groups, PointNet2, PointNetConfig, cloud_centroid
 from gatac_jax.sim.geometry import quat_wxyz_to_matrix
 from gatac_jax.sim.gripper import CONTROL_POINTS_ROTZ
 
 ACTION_DIM = 6
 GOAL_DIM = 7  # [qw, qx, qy, qz, tx, ty, tz]
-ACTION_SCALE = (0.06, 0.06, 0.06, math.pi / 6, math.pi / 6, math.pi / 6)  # m, rad
+# m, rad: the squashed action spans the default env's per-step limits (no TrainConfig changes them).
+ACTION_SCALE = EnvConfig().action_limits
 LOG_STD_MIN, LOG_STD_MAX = -20.0, 2.0  # TAC's range, reached through a tanh
 
 
