@@ -6,11 +6,12 @@ import numpy as np
 import pytest
 
 from gatac_jax.config import EnvConfig
-from gatac_jax.env import oracle
 from gatac_jax.env.grasp import CLOSE, LIFT, POLICY, AutoReset, GraspEnv, scripted_tail
 from gatac_jax.sim import control, geometry, object_spec
 from gatac_jax.sim.camera import CameraConfig
 from gatac_jax.sim.scene import TABLE_TOP_Z
+
+from helpers import oracle
 
 BATCH = 4
 # A short policy phase keeps the tests cheap: 4 actions, then close (1) and lift (10): 15 env steps in all.

@@ -8,10 +8,12 @@ import pytest
 from mujoco import mjx
 
 from gatac_jax.config import EnvConfig
-from gatac_jax.env import oracle, pointcloud
+from gatac_jax.env import pointcloud
 from gatac_jax.env.grasp import CLOSE, POLICY, GraspEnv
 from gatac_jax.sim import camera, geometry, object_spec, scene
 from gatac_jax.sim.camera import CameraConfig
+
+from helpers import oracle
 
 CAM = CameraConfig(48, 48)
 HALF = np.array(object_spec.TEST_BOX.parts[0].size)

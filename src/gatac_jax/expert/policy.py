@@ -99,8 +99,15 @@ def _slerp_direction(u: jax.Array, v: jax.Array, t: jax.Array) -> jax.Array:
 def limit_action(delta: jax.Array, max_translation: float, max_rotation: float) -> jax.Array:
     """Scales a 6-D delta [t, euler] so it fits the per-step limits: translation per axis, rotation along its
     geodesic until no Euler angle exceeds the limit (direction kept)."""
-    t = delta[:3] * jnp.minimum(1.0, max_translation / (jnp.max(jnp.abs(delta[:3])) + 1e-9))
     rotvec = geometry.rotation_error(geometry.euler_sxyz_to_matrix(delta[3:]), jnp.eye(3))
+    return limit_delta(delta[:3], rotvec, max_translation, max_rotation)
+
+
+def limit_delta(translation: jax.Array, rotvec: jax.Array, max_translation: float, max_rotation: float
+                ) -> jax.Array:
+    """The 6-D action [t, euler 'sxyz'] of a hand-frame translation (3,) m and rotation vector (3,) rad, scaled to
+    fit the per-step limits as `limit_action` says."""
+    t = translation * jnp.minimum(1.0, max_translation / (jnp.max(jnp.abs(translation)) + 1e-9))
     angle = jnp.linalg.norm(rotvec)
     rotvec = rotvec * jnp.minimum(1.0, max_rotation / (angle + 1e-9))
     euler = geometry.matrix_to_euler_sxyz(geometry.rotation_from_vector(rotvec))

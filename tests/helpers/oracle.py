@@ -1,9 +1,9 @@
-"""A scripted oracle that grasps with a known hand pose: straight to a standoff behind the grasp, then in.
+"""A scripted oracle for the tests: it grasps with a known hand pose, straight to a standoff behind the grasp, then in.
 
-It is no planner (that is the expert of `env/expert.py`, which chooses among many grasps and plans around the
-table): it exists to show that the physics grasps, and to drive the environment demo. Given a grasp pose of the
-hand in the world, each call returns the 6-D hand-frame delta toward the standoff pose 8 cm behind the grasp along
-its approach axis, or toward the grasp itself once the hand is lined up on that axis.
+It is no planner (that is the expert of `expert/policy.py`, which chooses among many grasps and plans around the
+object): it exists to show that the physics grasps (`tests/env`, `tests/sim/test_camera.py`). Given a grasp pose of
+the hand in the world, each call returns the 6-D hand-frame delta toward the standoff pose 8 cm behind the grasp
+along its approach axis, or toward the grasp itself once the hand is lined up on that axis.
 """
 
 from __future__ import annotations
@@ -11,6 +11,8 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from gatac_jax.config import EnvConfig
+from gatac_jax.expert.policy import limit_delta
 from gatac_jax.sim import geometry
 from gatac_jax.sim.gripper import TCP_OFFSET
 from gatac_jax.sim.scene import ROBOT_BASE_POS
@@ -21,8 +23,8 @@ def oracle_action(
     hand_rot: jax.Array,
     grasp_pos: jax.Array,
     grasp_rot: jax.Array,
-    max_translation: float = 0.06,
-    max_rotation: float = jnp.pi / 6,
+    max_translation: float = EnvConfig.max_translation,
+    max_rotation: float = EnvConfig.max_rotation,
     standoff: float = 0.08,
     hover: float = 0.1,
 ) -> jax.Array:
@@ -43,14 +45,8 @@ def oracle_action(
     above_standoff = (jnp.linalg.norm(hand_pos[:2] - standoff_pos[:2]) < 0.02) & oriented
     target = jnp.where(lined_up, grasp_pos, jnp.where(above_standoff, standoff_pos, hover_pos))
 
-    translation = hand_rot.T @ (target - hand_pos)
-    translation = translation * jnp.minimum(1.0, max_translation / (jnp.max(jnp.abs(translation)) + 1e-9))
-    # Scale the rotation along its geodesic so that no Euler angle exceeds the limit.
     rotvec = geometry.rotation_error(hand_rot.T @ grasp_rot, jnp.eye(3))
-    angle = jnp.linalg.norm(rotvec)
-    rotvec = rotvec * jnp.minimum(1.0, max_rotation / (angle + 1e-9))
-    euler = geometry.matrix_to_euler_sxyz(geometry.rotation_from_vector(rotvec))
-    return jnp.concatenate([translation, euler])
+    return limit_delta(hand_rot.T @ (target - hand_pos), rotvec, max_translation, max_rotation)
 
 
 def top_down_grasp(object_pos: jax.Array, object_yaw: jax.Array,
