@@ -51,10 +51,6 @@ class ExpertConfig:
     follow_margin: float = 0.0
 
 
-def pose_matrix(rot: jax.Array, pos: jax.Array) -> jax.Array:
-    return jnp.eye(4).at[:3, :3].set(rot).at[:3, 3].set(pos)
-
-
 def hand_point_distance(rot_a, pos_a, rot_b, pos_b) -> jax.Array:
     """GA-DDPG's distance between hand poses: mean over the 6 control points of the L1 distance (m)."""
     pa = pos_a + CONTROL_POINTS_ROTZ @ rot_a.T

@@ -181,11 +181,3 @@ def update(config: AgentConfig, state: TrainState, batch: dict[str, jax.Array], 
     metrics = {"critic_loss": c_loss, "actor_loss": a_loss, **c_metrics, **a_metrics,
                "critic_grad_norm": optax.tree.norm(c_grads), "actor_grad_norm": optax.tree.norm(a_grads)}
     return TrainState(actor_params, critic_params, actor_target, critic_target, actor_opt, critic_opt, step), metrics
-
-
-def act(config: AgentConfig, actor_params, points, valid, remaining, key=None):
-    """Batch action: the deterministic tanh(mean) without a key, a sample from pi with one. (B, 6) in env units."""
-    out = config.actor.apply(actor_params, points, valid, remaining)
-    if key is None:
-        return losses.squash(out[0])
-    return losses.sample_action(out, key)[1]
