@@ -1,12 +1,14 @@
 """Scene assembly: the Panda + table MJCF plus one target object, compiled to MjModel and mjx.Model.
 
-The robot and table live in `assets/panda_mjcf/`; the object is added here with MjSpec so that any `ObjectSpec`
-(procedural shape, YCB proxy, imported mesh) drops into the same scene.
+The robot and table live in `assets/panda_mjcf/` (a wheel ships the folder inside the package, see `asset_dir`);
+the object is added here with MjSpec so that any `ObjectSpec` (procedural shape, YCB proxy, imported mesh) drops
+into the same scene.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import importlib.resources
 from pathlib import Path
 
 import mujoco
@@ -15,7 +17,18 @@ from mujoco import mjx
 
 from gatac_jax.sim.object_spec import ObjectSpec
 
-ASSET_DIR = Path(__file__).resolve().parents[3] / "assets" / "panda_mjcf"
+
+def asset_dir() -> Path:
+    """The Panda MJCF folder: `gatac_jax/assets/panda_mjcf` inside an installed wheel (setup.py maps the
+    repository's folder there), else the repository's top-level `assets/panda_mjcf` (an editable install, or
+    `src` on the path)."""
+    packaged = importlib.resources.files("gatac_jax") / "assets" / "panda_mjcf"
+    if isinstance(packaged, Path) and packaged.is_dir():
+        return packaged
+    return Path(__file__).resolve().parents[3] / "assets" / "panda_mjcf"
+
+
+ASSET_DIR = asset_dir()
 SCENE_XML = ASSET_DIR / "scene.xml"
 
 # GA-DDPG's world has the robot base 5 cm behind the world origin; object positions (x in [0.40, 0.45]) are given
