@@ -1,7 +1,7 @@
 """Import of user meshes (OBJ/STL/PLY/GLB, a file or a folder) as target objects.
 
 Each file is loaded with trimesh, validated (finite, non-degenerate, watertight or repairable), scaled to metres by
-an explicit `scale`, centred on its footprint, and split into convex parts: by CoACD when the optional
+an explicit `scale`, centred on its bounding box, and split into convex parts: by CoACD when the optional
 `decomposition` extra is installed, else by its convex hull (with a warning). The parts become MJX mesh geoms
 (hulls capped at `MAX_HULL_VERTICES`, as MJX's convex collider needs, `mjx_notes.md` §4.1). Any problem raises
 `MeshImportError` whose one-line message names the file and the problem.
@@ -46,7 +46,7 @@ def mesh_files(path: str | Path) -> list[Path]:
 
 def load_mesh(path: Path, scale: float) -> trimesh.Trimesh:
     """Loads, validates, repairs and scales one file; the result is watertight, in metres, origin at the centre of
-    its bounding box in x, y and at its bottom in z."""
+    its bounding box (in z too: `ObjectSpec.rest_height` then lifts the object's lowest point onto the table)."""
     if not np.isfinite(scale) or scale <= 0:
         raise MeshImportError(f"{path}: scale must be a positive number, got {scale}")
     try:
