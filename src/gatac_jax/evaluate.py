@@ -24,6 +24,7 @@ from gatac_jax.cli import ArgumentParser, output_file, quiet_logging
 from gatac_jax.jax_setup import enable_compilation_cache
 
 EVAL_SEED_BASE = 123_456  # GA-DDPG's test-script seed; seed s of --seeds uses EVAL_SEED_BASE + s
+ACTORS = ("online", "target")  # --actor: which of the checkpoint's actor parameters act
 
 
 def parse_args(argv):
@@ -37,6 +38,9 @@ def parse_args(argv):
     p.add_argument("--episodes", type=int, default=30, help="episodes per object and seed (default 30)")
     p.add_argument("--seeds", type=int, default=3, help="evaluation seeds (default 3)")
     p.add_argument("--num-envs", type=int, help="envs per batch (default: the run's --num-envs)")
+    p.add_argument("--actor", choices=ACTORS, default="online",
+                   help="online (default): the trained actor; target: its Polyak average (the TD target's actor, "
+                        "an average over ~1/tau updates)")
     p.add_argument("--json", type=output_file, metavar="FILE", help="write the results as JSON")
     p.add_argument("--csv", type=output_file, metavar="FILE", help="write the table as CSV")
     p.add_argument("--markdown", type=output_file, metavar="FILE", help="write the table as markdown")
@@ -59,8 +63,9 @@ def _evaluator(config, objects):
 
 
 def evaluate_run(run_dir: Path, step: int | None, objects, episodes: int, seeds: int,
-                 num_envs: int | None) -> dict:
-    """Gate-shaped results of one run: {objects: {name: {success, std, episodes}}, overall, overall_std, ...}."""
+                 num_envs: int | None, actor: str = "online") -> dict:
+    """Gate-shaped results of one run: {objects: {name: {success, std, episodes}}, overall, overall_std, ...}.
+    `actor`: "online" evaluates the trained actor, "target" its Polyak-averaged target copy."""
     from gatac_jax.training import checkpoint
     from gatac_jax.training.trainer import init_carry, run_key
 
@@ -70,14 +75,15 @@ def evaluate_run(run_dir: Path, step: int | None, objects, episodes: int, seeds:
         config = dataclasses.replace(config, num_envs=num_envs)
     # Runs that differ only in what cannot change the policy's program (seed, q, length...) share one.
     evaluator = _evaluator(dataclasses.replace(run_key(config), seed=0, q=1.0, alpha=0.0, lam=0.0), objects)
-    per_seed = np.stack([evaluator.run(carry.agent.actor_params, episodes, EVAL_SEED_BASE + s)["success"]
+    params = carry.agent.actor_target if actor == "target" else carry.agent.actor_params
+    per_seed = np.stack([evaluator.run(params, episodes, EVAL_SEED_BASE + s)["success"]
                          for s in range(seeds)])  # (seeds, K)
     overall = per_seed.mean(axis=1)
     return {"objects": {name: {"success": float(per_seed[:, i].mean()), "std": float(per_seed[:, i].std()),
                                "episodes": episodes * seeds} for i, name in enumerate(evaluator.names)},
             "overall": float(overall.mean()), "overall_std": float(overall.std()),
             "checkpoint": str(run_dir), "step": step, "updates": progress.get("updates"), "algo": config.algo,
-            "q": config.q}
+            "q": config.q, "actor": actor}
 
 
 def table_rows(results: dict[str, dict]) -> tuple[list[str], list[list[str]]]:
@@ -120,7 +126,8 @@ def main(argv=None) -> int:
         results: dict[str, dict] = {}
         for run_dir in args.checkpoint:
             label = _label(run_dir, set(results))
-            results[label] = evaluate_run(run_dir, args.step, objects, args.episodes, args.seeds, args.num_envs)
+            results[label] = evaluate_run(run_dir, args.step, objects, args.episodes, args.seeds, args.num_envs,
+                                          args.actor)
             print(f"{label}: overall {results[label]['overall']:.3f} ± {results[label]['overall_std']:.3f}",
                   flush=True)
     except (CheckpointError, MeshImportError, ValueError) as err:

@@ -118,6 +118,28 @@ def test_evaluate_loads_a_checkpoint_and_prints_the_table(runs, tmp_path, capsys
     assert table[0][:3] == ["object", "straight success", "straight std"] and len(table) == 11
 
 
+def test_evaluate_actor_target_runs_the_polyak_average(runs, monkeypatch):
+    """--actor target hands the evaluator the checkpoint's actor_target, which differs from the trained actor."""
+    config, _, step = checkpoint.load_config(runs["straight"], None)
+    agent = checkpoint.restore_carry(runs["straight"], init_carry(config), step).agent
+    seen = []
+
+    class Recorder:
+        names = ["a", "b"]
+
+        def run(self, params, episodes, seed):
+            seen.append(params)
+            return {"success": np.zeros(2)}
+
+    monkeypatch.setattr(evaluate, "_evaluator", lambda config, objects: Recorder())
+    for actor in ("online", "target"):
+        assert evaluate.evaluate_run(runs["straight"], None, (), 1, 1, None, actor)["actor"] == actor
+    online, target = (jax.tree.leaves(p) for p in seen)
+    assert all(np.array_equal(a, b) for a, b in zip(online, jax.tree.leaves(agent.actor_params)))
+    assert all(np.array_equal(a, b) for a, b in zip(target, jax.tree.leaves(agent.actor_target)))
+    assert not all(np.array_equal(a, b) for a, b in zip(online, target))
+
+
 def test_evaluate_rejects_a_folder_without_checkpoints(tmp_path, capsys):
     assert evaluate.main(["--checkpoint", str(tmp_path)]) == 2
     assert "no checkpoint" in capsys.readouterr().err
