@@ -69,8 +69,11 @@ def evaluate_run(run_dir: Path, step: int | None, objects, episodes: int, seeds:
     from gatac_jax.training import checkpoint
     from gatac_jax.training.trainer import init_carry, run_key
 
-    config, progress, step = checkpoint.load_config(run_dir, step)
-    carry = checkpoint.restore_carry(run_dir, init_carry(config), step)
+    if step is None:  # the latest readable checkpoint (an unreadable latest gives way to the one before, warned)
+        config, progress, step, carry = checkpoint.restore_latest(run_dir, init_carry)
+    else:
+        config, progress, step = checkpoint.load_config(run_dir, step)
+        carry = checkpoint.restore_carry(run_dir, init_carry(config), step)
     if num_envs is not None:
         config = dataclasses.replace(config, num_envs=num_envs)
     # Runs that differ only in what cannot change the policy's program (seed, q, length...) share one.

@@ -258,7 +258,9 @@ def _train(args, config: TrainConfig, run_dir: Path, start_progress: dict) -> in
     carry = init_carry(config)
     start = 0
     if args.resume:
-        carry = checkpoint.restore_carry(run_dir, carry)
+        # The latest readable checkpoint: an unreadable latest gives way to the one before (a warning says so).
+        template = carry
+        _, start_progress, _, carry = checkpoint.restore_latest(run_dir, lambda _: template)
         start = int(carry.iteration)
     run_dir.mkdir(parents=True, exist_ok=True)
     (run_dir / "config.json").write_text(json.dumps(config.to_dict(), indent=2) + "\n")

@@ -30,6 +30,36 @@ def test_a_missing_step_is_named_with_the_steps_the_run_keeps(run, capsys):
     assert capsys.readouterr().err == f"error: no checkpoint 7 in {run / 'checkpoints'} (it keeps 10, 20)\n"
 
 
+def _corrupt_arrays(run, step):
+    """Overwrites every data file of checkpoint `step`'s carry with bytes that are no OCDBT node."""
+    files = [f for f in (run / "checkpoints" / str(step) / "carry").rglob("*") if f.is_file() and f.parent.name == "d"]
+    assert files
+    for f in files:
+        f.write_bytes(b"\x00not-a-checkpoint" * 8)
+
+
+def test_an_unreadable_checkpoint_is_one_line_and_the_older_one_is_used(run, capsys):
+    _corrupt_arrays(run, 20)
+    with pytest.raises(checkpoint.CheckpointError) as err:
+        checkpoint.restore_carry(run, {"a": jnp.zeros(2)}, 20)
+    message = str(err.value)
+    prefix = f"cannot restore checkpoint {run / 'checkpoints' / '20'}: "
+    assert message.startswith(prefix) and len(message) - len(prefix) <= 300  # orbax's part: one short line
+    assert "\n" not in message and "tensorstore_spec" not in message
+    config, progress, step, carry = checkpoint.restore_latest(run, lambda config: {"a": jnp.ones(2)})
+    assert (step, progress, carry["a"].tolist()) == (10, {"iteration": 10}, [0.0, 0.0])
+    assert isinstance(config, TrainConfig)
+    assert capsys.readouterr().err == f"warning: {message}; using checkpoint 10 instead\n"
+
+
+def test_when_no_checkpoint_can_be_read_the_latest_error_is_raised(run, capsys):
+    for step in (10, 20):
+        _corrupt_arrays(run, step)
+    with pytest.raises(checkpoint.CheckpointError, match="cannot restore checkpoint .*20: "):
+        checkpoint.restore_latest(run, lambda config: {"a": jnp.zeros(2)})
+    assert capsys.readouterr().err == ""
+
+
 def test_evaluate_checks_every_run_before_evaluating_the_first(run, tmp_path, monkeypatch, capsys):
     def evaluated(*args):
         raise AssertionError("a run was evaluated before every run was checked")

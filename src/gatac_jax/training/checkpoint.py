@@ -4,11 +4,15 @@ buffers with their insert/size metadata, the PRNG key, the iteration), the Train
 Layout: `<out>/checkpoints/<iteration>/{carry, config, progress}`. Orbax writes each checkpoint into a temporary
 folder and renames it when complete, so an interrupted save leaves the previous checkpoint intact; the latest
 `max_to_keep` are kept. The carry is stored as a flat dict of its leaves (in `jax.tree` order) and rebuilt on a
-template from the same config, after checking every leaf's shape and dtype.
+template from the same config, after checking every leaf's shape and dtype. A latest checkpoint that cannot be read
+(a disk fault, a copy cut short) gives way to the older one kept beside it (`restore_latest`).
 """
 
 from __future__ import annotations
 
+import re
+import sys
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -18,6 +22,10 @@ import numpy as np
 import orbax.checkpoint as ocp
 
 from gatac_jax.training.config import TrainConfig
+
+# Orbax / tensorstore messages end in the whole JSON spec of the store (hundreds of characters) and may span lines.
+_SPEC = re.compile(r"\s*\[tensorstore_spec=.*", re.DOTALL)
+_MESSAGE_CHARS = 300
 
 
 class CheckpointError(ValueError):
@@ -37,6 +45,13 @@ def _manager(run_dir: str | Path, create: bool, max_to_keep: int = 2) -> ocp.Che
 
 def _leaves(tree: Any) -> dict[str, Any]:
     return {f"leaf_{i:05d}": leaf for i, leaf in enumerate(jax.tree.leaves(tree))}
+
+
+def _one_line(err: Exception) -> str:
+    """A library error as one line of at most `_MESSAGE_CHARS` characters: the store's spec dropped, whitespace
+    collapsed."""
+    text = " ".join(_SPEC.sub("", str(err)).split()) or type(err).__name__
+    return text if len(text) <= _MESSAGE_CHARS else text[:_MESSAGE_CHARS - 3] + "..."
 
 
 def save(run_dir: str | Path, step: int, carry: Any, config: TrainConfig, progress: dict[str, Any]) -> None:
@@ -86,7 +101,8 @@ def load_config(run_dir: str | Path, step: int | None = None) -> tuple[TrainConf
     except CheckpointError:
         raise
     except Exception as err:  # orbax raises many kinds; the user needs to know which checkpoint failed
-        raise CheckpointError(f"cannot read checkpoint {checkpoint_dir(run_dir) / str(step)}: {err}") from err
+        raise CheckpointError(f"cannot read checkpoint {checkpoint_dir(run_dir) / str(step)}: "
+                              f"{_one_line(err)}") from err
 
 
 def restore_carry(run_dir: str | Path, template: Any, step: int | None = None) -> Any:
@@ -98,7 +114,8 @@ def restore_carry(run_dir: str | Path, template: Any, step: int | None = None) -
         with _manager(run_dir, create=False) as manager:
             stored = manager.restore(step, args=ocp.args.Composite(carry=ocp.args.StandardRestore(abstract)))["carry"]
     except Exception as err:
-        raise CheckpointError(f"cannot restore checkpoint {checkpoint_dir(run_dir) / str(step)}: {err}") from err
+        raise CheckpointError(f"cannot restore checkpoint {checkpoint_dir(run_dir) / str(step)}: "
+                              f"{_one_line(err)}") from err
     if set(stored) != set(abstract):
         raise CheckpointError(f"checkpoint {step} holds {len(stored)} arrays, this config needs {len(abstract)}")
     for name, want in abstract.items():
@@ -109,3 +126,25 @@ def restore_carry(run_dir: str | Path, template: Any, step: int | None = None) -
     # Through numpy: orbax returns arrays committed to a device, and a committed input changes the compiled
     # program's cache key, which would cost a resumed run a fresh compile of the iteration.
     return jax.tree.unflatten(treedef, [jnp.asarray(np.asarray(stored[f"leaf_{i:05d}"])) for i in range(len(leaves))])
+
+
+def restore_latest(run_dir: str | Path,
+                   template_for: Callable[[TrainConfig], Any]) -> tuple[TrainConfig, dict[str, Any], int, Any]:
+    """(config, progress, step, carry) of the latest checkpoint that can be read, the carry rebuilt on
+    `template_for(config)`. When the latest cannot be read, the older ones kept are tried in turn, and a warning on
+    stderr names the checkpoint skipped and why; when none can, the latest's error is raised."""
+    steps = all_steps(run_dir)[::-1]
+    if not steps:
+        raise CheckpointError(f"no checkpoint in {checkpoint_dir(run_dir)}")
+    failures: list[CheckpointError] = []
+    for step in steps:
+        try:
+            config, progress, _ = load_config(run_dir, step)
+            carry = restore_carry(run_dir, template_for(config), step)
+        except CheckpointError as err:
+            failures.append(err)
+            continue
+        for skipped in failures:
+            print(f"warning: {skipped}; using checkpoint {step} instead", file=sys.stderr)
+        return config, progress, step, carry
+    raise failures[0]
