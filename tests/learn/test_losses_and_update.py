@@ -7,6 +7,7 @@ import pytest
 
 from gatac_jax.learn import agent, losses, pointnet2, replay
 from gatac_jax.learn.losses import Hyper, LossConfig
+from gatac_jax.learn.networks import ACTION_SCALE
 from gatac_jax.sim import gripper
 
 from synthetic import NUM_POINTS, synthetic_batch
@@ -132,9 +133,12 @@ def test_update_vmaps_over_q_and_matches_separate_runs(compiled, batch):
 def test_ddpg_target_noise_is_zero_mean():
     # The critic target's smoothing noise: symmetric, clipped, unlike GA-DDPG's [-6 sigma, -3 sigma] draw.
     config = LossConfig(algo="ddpg")
-    noise = jnp.clip(jax.random.normal(jax.random.PRNGKey(0), (100_000, 6)) * config.target_noise,
-                     -config.target_noise_clip, config.target_noise_clip)
-    np.testing.assert_allclose(jnp.mean(noise, axis=0), 0.0, atol=2e-3)
+    noise = losses.target_smoothing_noise(jax.random.PRNGKey(0), (100_000, 6), config)
+    limit = config.target_noise_clip * np.asarray(ACTION_SCALE)
+    np.testing.assert_allclose(jnp.mean(noise, axis=0) / limit, 0.0, atol=4e-3)
+    assert np.all(np.abs(noise) <= limit * (1 + 1e-6)) and np.all(np.max(np.abs(noise), axis=0) > 0.99 * limit)
+    # Its std: a Gaussian of std 0.1 limits clipped at 0.25 limits (2.5 sigma) keeps 98.9 % of its std.
+    np.testing.assert_allclose(np.std(noise, axis=0) / np.asarray(ACTION_SCALE), 0.0989, rtol=0.01)
 
 
 def test_replay_wraps_around_and_stores_points_compactly():

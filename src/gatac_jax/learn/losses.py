@@ -247,6 +247,15 @@ def sample_action(actor_out, key):
     return z, squash(z)
 
 
+def target_smoothing_noise(key: jax.Array, shape: tuple[int, ...], config: LossConfig) -> jax.Array:
+    """GA-DDPG's (TD3's) target policy smoothing, in env units (m, rad): Gaussian with std `target_noise` of each
+    action limit, clipped at `target_noise_clip` of it. shape: (B, 6). Zero-mean, unlike GA-DDPG's draw from
+    [-6 sigma, -3 sigma] (`ga_ddpg.md`)."""
+    noise = jnp.clip(jax.random.normal(key, shape) * config.target_noise, -config.target_noise_clip,
+                     config.target_noise_clip)
+    return noise * jnp.asarray(ACTION_SCALE)
+
+
 def critic_loss(critic_params, critic_target, actor_params, actor_target, batch, key, hyper: Hyper,
                 config: LossConfig, actor_apply, critic_apply):
     """Returns (loss, metrics). Gradients flow into `critic_params` only."""
@@ -262,10 +271,7 @@ def critic_loss(critic_params, critic_target, actor_params, actor_target, batch,
     target = with_online_encoder(critic_target, critic_params)
     if config.algo == "ddpg":
         mean, _, _ = actor_apply(with_online_encoder(actor_target, actor_params), *next_obs, groups=next_groups)
-        scale = jnp.asarray(ACTION_SCALE)
-        noise = jnp.clip(jax.random.normal(key, mean.shape) * config.target_noise, -config.target_noise_clip,
-                         config.target_noise_clip) * scale
-        next_action = squash(mean) + noise
+        next_action = squash(mean) + target_smoothing_noise(key, mean.shape, config)
         tq1, tq2, _ = critic_apply(target, *next_obs, next_action, groups=next_groups)
         next_value = jnp.minimum(tq1, tq2)
     else:
