@@ -77,7 +77,7 @@ def evaluate_run(run_dir: Path, step: int | None, objects, episodes: int, seeds:
     if num_envs is not None:
         config = dataclasses.replace(config, num_envs=num_envs)
     # Runs that differ only in what cannot change the policy's program (seed, q, length...) share one.
-    evaluator = _evaluator(dataclasses.replace(run_key(config), seed=0, q=1.0, alpha=0.0, lam=0.0), objects)
+    evaluator = _evaluator(run_key(config), objects)
     params = carry.agent.actor_target if actor == "target" else carry.agent.actor_params
     per_seed = np.stack([evaluator.run(params, episodes, EVAL_SEED_BASE + s)["success"]
                          for s in range(seeds)])  # (seeds, K)

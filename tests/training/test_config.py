@@ -183,3 +183,16 @@ def test_eval_objects_from_a_mesh_path_use_the_runs_scale(tmp_path, monkeypatch)
     config = with_preset("cpu", objects="ycb", eval_objects=str(mesh), scale=0.001)
     lib, eval_objects = train._load_objects(config)
     assert lib == "training objects" and [o.name for o in eval_objects] == ["mug"]
+
+
+def test_runs_that_differ_only_in_traced_or_schedule_fields_share_one_program_key():
+    # The key of `train.trainer_for` and of evaluate's evaluator: a q sweep, another seed or a longer run must reuse
+    # the traced and compiled iteration; anything static must not.
+    from gatac_jax.training.trainer import run_key
+
+    base = with_preset("cpu")
+    same = dataclasses.replace(base, seed=3, q=1.8, alpha=1e38, lam=0.5, updates=7, eval_episodes=2,
+                               checkpoint_every=9)
+    assert run_key(same) == run_key(base)
+    for static in ({"num_envs": base.num_envs + 1}, {"algo": "ddpg"}, {"batch_size": 8}, {"tau": 0.5}):
+        assert run_key(dataclasses.replace(base, **static)) != run_key(base), static

@@ -69,9 +69,11 @@ def make_act(config: TrainConfig, actor_params: Any, deterministic: bool) -> epi
 
 def run_key(config: TrainConfig) -> TrainConfig:
     """`config` with the fields that do not change the compiled programs of this module (the iteration, the policy
-    evaluation) set to fixed values: a cache key under which runs that differ only in length or schedule share one
-    `Trainer` or `PolicyEvaluator`."""
-    return dataclasses.replace(config, updates=1, eval_episodes=1, checkpoint_every=1)
+    evaluation) set to fixed values: a cache key under which runs that differ only in length, schedule, seed (it
+    enters through the carry's key) or q, alpha, lam (traced, `TrainConfig.hyper`) share one `Trainer` or
+    `PolicyEvaluator`, and so one trace and one compile."""
+    return dataclasses.replace(config, updates=1, eval_episodes=1, checkpoint_every=1, seed=0, q=1.0, alpha=0.0,
+                               lam=0.0)
 
 
 def init_carry(config: TrainConfig) -> Carry:
