@@ -2,16 +2,18 @@
 config; evaluate loads what train wrote. Every run here shares one compiled iteration (the persistent cache)."""
 
 import csv
+import dataclasses
 import json
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
 from gatac_jax import evaluate, train
 from gatac_jax.training import checkpoint
 from gatac_jax.training.config import TrainConfig
-from gatac_jax.training.trainer import init_carry
+from gatac_jax.training.trainer import init_carry, run_key
 
 # 3 training shapes (the 4th has no grasp), 4 envs, an 8x8 camera, 6 policy steps: one iteration is ~1 s.
 TINY = ["--objects", "train", "--object-count", "4", "--num-envs", "4", "--camera", "8x8", "--horizon", "6",
@@ -72,6 +74,30 @@ def test_training_changes_the_parameters_and_fills_both_buffers(runs):
     expert_rows = sum(float(r["transitions"]) for r in table if float(r["expert_iteration"]) == 1.0)
     assert int(trained.expert_buffer.size) == min(300, expert_rows)
     assert int(trained.expert_buffer.size) + int(trained.online_buffer.size) > 0
+
+
+def test_rows_that_act_nan_stay_out_of_the_replay(runs):
+    # An actor whose parameters are all NaN acts NaN: the trainer's row filter must keep those rows out of the
+    # online buffer (one of them would turn every parameter into NaN at its first update). Without the filter every
+    # row gets in. The iteration is the runs' own, already compiled.
+    config, _, step = checkpoint.load_config(runs["straight"])
+    trainer = train.trainer_for(run_key(config))
+    trained = checkpoint.restore_carry(runs["straight"], init_carry(config), step)
+    nan_actor = jax.tree.map(lambda x: jnp.full_like(x, jnp.nan), trained.agent.actor_params)
+    before = int(trained.online_buffer.size)
+    # An iteration is an expert one with probability expert_ratio, and a policy one may be expert-acted throughout
+    # (the expert prefix): draw until the policy acted a row.
+    for seed in range(20):
+        carry = dataclasses.replace(trained, key=jax.random.PRNGKey(seed),
+                                    agent=dataclasses.replace(trained.agent, actor_params=nan_actor))
+        carry, metrics = trainer.iteration(jax.tree.map(jnp.copy, carry), config.hyper())
+        added = int(carry.online_buffer.size) - before
+        if float(metrics["expert_iteration"]) == 0.0 and added < float(metrics["transitions"]):
+            break
+    assert float(metrics["expert_iteration"]) == 0.0 and added < float(metrics["transitions"])
+    for name, value in carry.online_buffer.data.items():
+        if jnp.issubdtype(value.dtype, jnp.floating):
+            assert np.all(np.isfinite(np.asarray(value[:int(carry.online_buffer.size)], np.float32))), name
 
 
 def test_resume_continues_exactly_like_an_uninterrupted_run(runs):

@@ -39,7 +39,7 @@ class Carry:
     iteration: jax.Array  # () int32: iterations completed
 
 
-def _finite_rows(rows: dict[str, jax.Array]) -> jax.Array:
+def finite_rows(rows: dict[str, jax.Array]) -> jax.Array:
     """(R,) True where every floating-point field of the row is finite."""
     ok = [jnp.all(jnp.isfinite(v.reshape(v.shape[0], -1)), axis=1) for v in rows.values()
           if jnp.issubdtype(v.dtype, jnp.floating)]
@@ -166,7 +166,7 @@ class Trainer:
             mask = mask & (~expert_iteration | rows["success"])
         # A row with a non-finite number would turn every parameter into NaN at its first update; the env already
         # ends diverged episodes (`GraspEnv.step`), this keeps any other source out of the buffers too.
-        mask = mask & _finite_rows(rows)
+        mask = mask & finite_rows(rows)
         if cfg.store_groups:  # grouped once here instead of in every update that samples the row
             rows = dict(rows, **agent.grouping_rows(self.agent_config, rows))
 
