@@ -13,6 +13,7 @@ import jax.numpy as jnp
 
 from gatac_jax.config import EnvConfig
 from gatac_jax.expert.policy import limit_delta
+from gatac_jax.objects.grasps import APPROACH_STANDOFF
 from gatac_jax.sim import geometry
 from gatac_jax.sim.gripper import TCP_OFFSET
 from gatac_jax.sim.scene import ROBOT_BASE_POS
@@ -25,7 +26,7 @@ def oracle_action(
     grasp_rot: jax.Array,
     max_translation: float = EnvConfig.max_translation,
     max_rotation: float = EnvConfig.max_rotation,
-    standoff: float = 0.08,
+    standoff: float = APPROACH_STANDOFF,
     hover: float = 0.1,
 ) -> jax.Array:
     """6-D action [dx, dy, dz, rx, ry, rz] toward the grasp (hand frame), within the per-step limits.
@@ -93,6 +94,7 @@ def object_yaw(quat_wxyz: jax.Array) -> jax.Array:
     return 2.0 * jnp.arctan2(quat_wxyz[3], quat_wxyz[0])
 
 
-def standoff_pose(grasp_pos: jax.Array, grasp_rot: jax.Array, standoff: float = 0.08) -> tuple[jax.Array, jax.Array]:
+def standoff_pose(grasp_pos: jax.Array, grasp_rot: jax.Array,
+                  standoff: float = APPROACH_STANDOFF) -> tuple[jax.Array, jax.Array]:
     """The hand pose `standoff` m behind a grasp along its approach axis (hand z)."""
     return grasp_pos - standoff * grasp_rot[:, 2], grasp_rot

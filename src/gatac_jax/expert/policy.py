@@ -31,6 +31,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from gatac_jax.env.grasp import GraspEnv
+from gatac_jax.objects.grasps import APPROACH_STANDOFF
 from gatac_jax.sim import control, geometry, panda_dh
 from gatac_jax.sim.gripper import CONTROL_POINTS_ROTZ
 from gatac_jax.sim.scene import ROBOT_BASE_POS
@@ -38,7 +39,8 @@ from gatac_jax.sim.scene import ROBOT_BASE_POS
 
 @dataclasses.dataclass(frozen=True)
 class ExpertConfig:
-    standoff: float = 0.08  # m behind the grasp along its approach axis
+    # m behind the grasp along its approach axis; the grasp sets are swept for collisions over this distance
+    standoff: float = APPROACH_STANDOFF
     approach_steps: int = 5  # straight steps from the standoff to the grasp
     reach_steps: int = 14  # the standoff is reached at this step (or later, if the action limits bind)
     max_rotation: float = math.pi / 2  # rad: grasps further from the current hand rotation are not chosen
