@@ -124,7 +124,9 @@ class PolicyEvaluator:
 
 
 class Trainer:
-    """Holds the env, the expert and the agent configuration of one TrainConfig; `iteration` is jitted."""
+    """Holds the env, the expert and the agent configuration of one TrainConfig; `iteration` is jitted. Built for
+    `run_key(config)` by `train.trainer_for`, so its config's seed, q, alpha and lam are placeholders: the run's
+    own enter through `init_carry(config)` and `config.hyper()`."""
 
     def __init__(self, config: TrainConfig, library, eval_objects=None):
         """library: `objects.library.ObjectLibrary` (objects + grasp sets) to train on; eval_objects: ObjectSpecs
@@ -139,9 +141,6 @@ class Trainer:
         self.grasp_points = losses.grasp_control_points(jnp.asarray(library.grasp_poses, jnp.float32))
         self.grasp_valid = jnp.asarray(library.grasp_valid)
         self.iteration = jax.jit(self._iteration, donate_argnums=0)
-
-    def init(self) -> Carry:
-        return init_carry(self.config)
 
     # ---------------------------------------------------------- iteration
     def _iteration(self, carry: Carry, hyper: Hyper) -> tuple[Carry, dict[str, jax.Array]]:
