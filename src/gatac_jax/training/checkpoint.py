@@ -106,7 +106,7 @@ def load_config(run_dir: str | Path, step: int | None = None) -> tuple[TrainConf
 
 
 def restore_carry(run_dir: str | Path, template: Any, step: int | None = None) -> Any:
-    """The carry of checkpoint `step`, rebuilt on `template` (a carry of the same config, e.g. `trainer.init_carry(config)`)."""
+    """The carry of checkpoint `step`, rebuilt on `template` (a carry of the same config: `init_carry(config)`)."""
     step = _require_step(run_dir, step)
     leaves, treedef = jax.tree.flatten(template)
     abstract = {f"leaf_{i:05d}": jax.ShapeDtypeStruct(np.shape(x), x.dtype) for i, x in enumerate(leaves)}
