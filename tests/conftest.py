@@ -1,11 +1,11 @@
 """Shared test set-up: JAX's persistent compilation cache, so that repeated runs skip recompiling the env step, and
 the compiled programs of one test module freed before the next.
 
-Why the freeing: XLA's CPU backend maps every kernel of a loaded executable into its own three memory regions (code,
-read-only data, data), and the whole suite in one process loads ~20 000 kernels. Linux allows a process 65 530 maps
-(vm.max_map_count); past that, the next executable's load or serialisation aborts the process ("Fatal Python error:
-Aborted" in the persistent cache's write, ~30 min into the suite). A module's programs are rarely needed by the
-next module, and those that are load back from the persistent cache in seconds.
+Why the freeing: XLA's CPU backend maps the code, read-only data and data of every loaded kernel as separate
+regions, and Linux allows a process 65 530 of them (vm.max_map_count). With every module's programs kept, the suite
+passed 26 000 maps in its first 6 minutes and, ~30 minutes in, aborted in the persistent cache's write ("Fatal
+Python error: Aborted"); freed per module, it peaked at 33 631 (docs/reliability.md). Programs shared within a
+module stay; a later module that needs one traces it again.
 """
 
 import gc
