@@ -337,7 +337,7 @@ def study_failures(args) -> None:
 
     def nearest_grasp(state):
         """Hand-point distance (m) from the hand to the nearest valid grasp of the env's object."""
-        rots, poss = expert._world_grasps(state)
+        rots, poss = expert.world_grasps(state)
         hand_pos, hand_rot = control.hand_pose(state.data, env.index)
         d = hand_point_distances(hand_rot, hand_pos, rots, poss)
         return jnp.min(jnp.where(expert.grasp_valid[state.info["object_id"]], d, jnp.inf))
@@ -415,7 +415,7 @@ def study_privileged(args) -> None:
         def true_goal(state, grasp_id):
             """The episode's grasp in the current hand frame (what `Expert.act` returns as the goal)."""
             hand_pos, hand_rot = control.hand_pose(state.data, env.index)
-            return Expert.goal(hand_pos, hand_rot, *expert._world_grasps(state, grasp_id)[::-1])
+            return Expert.goal(hand_pos, hand_rot, *expert.world_grasps(state, grasp_id)[::-1])
 
         def body(state, _):
             goal = jax.vmap(true_goal)(state, grasp_ids)
@@ -465,7 +465,7 @@ def study_goal_error(args) -> None:
         return jnp.min(jnp.where(valid, d, jnp.inf), axis=1)
 
     def all_goals(state):
-        rots, poss = expert._world_grasps(state)
+        rots, poss = expert.world_grasps(state)
         hand_pos, hand_rot = control.hand_pose(state.data, env.index)
         return jax.vmap(lambda r, p: Expert.goal(hand_pos, hand_rot, p, r))(rots, poss)
 
@@ -527,7 +527,7 @@ def study_choice(args) -> None:
     batch = 128
 
     def one(state, chosen):
-        rots, poss = expert._world_grasps(state)
+        rots, poss = expert.world_grasps(state)
         hand_pos, hand_rot = control.hand_pose(state.data, env.index)
         cost = hand_point_distances(hand_rot, hand_pos, rots, poss)
         cost = jnp.where(expert.grasp_valid[state.info["object_id"]], cost, jnp.inf)

@@ -6,6 +6,9 @@
 # resumed. Logs, JSON and metrics come back as OUTDIR/screen.tar.gz, also when the call is cut short.
 # Variant files written before 2026-12-17 begin every line with the flags of the defaults of then (GA-DDPG's
 # network: --no-normalise --no-goal-conditioned --dense-radius 0), so that they still mean what they measured.
+# Those written before 2026-12-18 assumed GA-DDPG's critic and TAC's target and bound, the defaults of then; a line of
+# theirs without critic flags now runs the new default critic (`--tau 1e-4 --hard-update-interval 3000
+# --critic-init-scale none --entropy-in-target --max-std none` gives the old one back).
 # Usage (repo root, device machine):
 #   bash experiments/gpu_variants.sh OUTDIR VARIANTS_FILE [TRAIN_SECONDS [EPISODES [EVAL_SECONDS]]]
 set -uo pipefail

@@ -20,6 +20,59 @@ def test_bench_rejects_bad_arguments(argv, capsys):
     assert "error" in capsys.readouterr().err
 
 
+def test_every_train_config_field_is_an_option_with_its_presets_default_in_the_help(capsys):
+    import dataclasses
+
+    from gatac_jax.training.config import TrainConfig, with_preset
+
+    for preset, envs in (("cpu", 32), ("paper", 256)):
+        with pytest.raises(SystemExit) as exc:
+            train.parse_args(["--preset", preset, "--help"])
+        assert exc.value.code == 0
+        text = " ".join(capsys.readouterr().out.split())  # argparse wraps the help lines
+        for field in dataclasses.fields(TrainConfig):
+            assert f"--{field.name.replace('_', '-')}" in text, field.name
+        assert f"envs per rollout iteration (one episode each) (default {envs})" in text
+    assert "--normalise, --no-normalise" in text and "(default yes)" in text
+
+
+def test_train_options_reach_the_config():
+    from gatac_jax.training.config import TrainConfig, with_preset
+
+    _, config, given = train.parse_args([])
+    assert config == TrainConfig() and given == {}
+    argv = ["--preset", "paper", "--algo", "bc", "--no-normalise", "--dagger-steps", "2", "9", "--trigger-z", "0.05",
+            "0.1", "--lr-schedule", "cosine", "--max-std", "0.3", "--seed", "4", "--updates-per-episode", "2.5",
+            "--objects", "ycb", "--label-expert-init", "--critic-init-scale", "none"]
+    _, config, given = train.parse_args(argv)
+    expected = dict(algo="bc", normalise=False, dagger_steps=(2, 9), trigger_z=(0.05, 0.1), lr_schedule="cosine",
+                    max_std=0.3, seed=4, updates_per_episode=2.5, objects="ycb", label_expert_init=True,
+                    critic_init_scale=None)
+    assert config == with_preset("paper", **expected)
+    assert given == dict(expected, preset="paper")
+    _, config, _ = train.parse_args(["--max-std", "None"])  # TAC's own bound
+    assert config.max_std is None and config.agent_config().actor.log_std_max == 2.0
+
+
+def test_resume_keeps_the_config_a_run_was_written_with(monkeypatch, tmp_path, capsys):
+    # A run from before the later fields keeps their old values when resumed, though today's defaults differ; an
+    # option given must agree with the stored config unless a resumed run may change it.
+    import dataclasses
+
+    from gatac_jax.training import checkpoint
+    from gatac_jax.training.config import FIELDS_ADDED_LATER, TrainConfig
+
+    older = TrainConfig.from_dict({k: v for k, v in TrainConfig().to_dict().items() if k not in FIELDS_ADDED_LATER})
+    assert older != TrainConfig()
+    monkeypatch.setattr(checkpoint, "load_config", lambda run_dir: (older, {}, 3))
+    trained = []
+    monkeypatch.setattr(train, "_train", lambda args, config, run_dir, progress: trained.append(config) or 0)
+    assert train.main(["--out", str(tmp_path), "--resume", "--updates", "9000", "--no-progress"]) == 0
+    assert trained == [dataclasses.replace(older, updates=9000)]
+    assert train.main(["--out", str(tmp_path), "--resume", "--tau", "0.5"]) == 2
+    assert "tau: 0.0001 != 0.5" in capsys.readouterr().err
+
+
 def _gate_main(argv):
     from gatac_jax.expert import __main__ as gate
 

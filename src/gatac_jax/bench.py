@@ -24,6 +24,7 @@ import jax.numpy as jnp
 
 from gatac_jax.cli import ArgumentParser, output_file
 from gatac_jax.jax_setup import enable_compilation_cache
+from gatac_jax.learn.losses import ALGOS
 from gatac_jax.sim.camera import parse_camera
 
 
@@ -114,10 +115,10 @@ def bench_update(preset: str, batch: int, algo: str, steps: int, num_points: int
     from gatac_jax.learn import agent, replay
     from gatac_jax.learn.losses import Hyper, LossConfig
     from gatac_jax.learn.pointnet2 import PRESETS
-    from gatac_jax.training.config import PRESET_DEFAULTS
+    from gatac_jax.training.config import with_preset
 
     if store_groups is None:
-        store_groups = PRESET_DEFAULTS[preset]["store_groups"]
+        store_groups = with_preset(preset).store_groups
     config = agent.AgentConfig(preset=preset, loss=LossConfig(algo=algo))
     key = jax.random.PRNGKey(0)
     state = agent.init(key, config, num_points)
@@ -185,7 +186,7 @@ def main(argv: list[str] | None = None) -> int:
     up = sub.add_parser("update", help="learner update throughput")
     up.add_argument("--preset", choices=["cpu", "paper"], default="cpu", help="encoder preset (default cpu)")
     up.add_argument("--batch", type=_parse_batches, default=[256], help="comma-separated batch sizes (default 256)")
-    up.add_argument("--algo", choices=["bc", "ddpg", "tac"], default="tac", help="algorithm (default tac)")
+    up.add_argument("--algo", choices=ALGOS, default="tac", help="algorithm (default tac)")
     up.add_argument("--steps", type=int, default=20, help="timed updates (default 20)")
     up.add_argument("--store-groups", action=argparse.BooleanOptionalAction, default=None,
                     help="rows carry their stored grouping, as in training (default: cpu yes, paper no)")

@@ -8,9 +8,14 @@ parsed, not after the run whose results it was to hold.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import logging
 import os
+import types
+import typing
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 
 class ArgumentParser(argparse.ArgumentParser):
@@ -31,6 +36,61 @@ def output_file(text: str) -> Path:
     if not os.access(folder, os.W_OK):
         raise argparse.ArgumentTypeError(f"folder {folder} is not writable (for {text})")
     return path
+
+
+def _shown(value: Any) -> str:
+    """A default as --help shows it."""
+    if isinstance(value, bool):
+        return "yes" if value else "no"
+    if isinstance(value, float):
+        return f"{value:g}"
+    if isinstance(value, tuple):
+        return " ".join(_shown(v) for v in value)
+    return "none" if value is None else str(value)
+
+
+def _or_none(kind: type) -> Callable[[str], Any]:
+    """An argparse type for a `kind | None` field: "none" gives None."""
+    def parse(text: str) -> Any:
+        return None if text.lower() == "none" else kind(text)
+    parse.__name__ = kind.__name__  # argparse names the type in its "invalid float value" errors
+    return parse
+
+
+def add_config_options(parser: argparse.ArgumentParser, defaults: Any) -> None:
+    """One option per field of the dataclass instance `defaults` that has a help (`metadata["help"]`, e.g.
+    `training.config.option`): --field-name, typed from the field's annotation (bool: --x / --no-x; a tuple: one
+    value per element; `T | None`: T or "none"), with the field's value in `defaults` in its help. An option not
+    given is absent from the parsed namespace, so `config_overrides` returns only what the command line set."""
+    hints = typing.get_type_hints(type(defaults))
+    for field in dataclasses.fields(defaults):
+        meta = field.metadata
+        if "help" not in meta:
+            continue
+        shown = meta.get("default_text", _shown(getattr(defaults, field.name)))
+        kwargs: dict[str, Any] = {"dest": field.name, "default": argparse.SUPPRESS,
+                                  "help": f"{meta['help']} (default {shown})".replace("%", "%%")}
+        kind = hints[field.name]
+        if isinstance(kind, types.UnionType):  # T | None
+            kwargs["type"] = _or_none(next(k for k in typing.get_args(kind) if k is not type(None)))
+        elif kind is bool:
+            kwargs["action"] = argparse.BooleanOptionalAction
+        elif typing.get_origin(kind) is tuple:
+            elements = typing.get_args(kind)
+            kwargs.update(nargs=len(elements), type=elements[0])
+        else:
+            kwargs["type"] = kind
+        for key in ("choices", "metavar"):
+            if key in meta:
+                kwargs[key] = meta[key]
+        parser.add_argument("--" + field.name.replace("_", "-"), **kwargs)
+
+
+def config_overrides(args: argparse.Namespace, defaults: Any) -> dict[str, Any]:
+    """The fields of `add_config_options(parser, defaults)` that the command line set, as field values."""
+    given = {f.name: getattr(args, f.name) for f in dataclasses.fields(defaults)
+             if "help" in f.metadata and hasattr(args, f.name)}
+    return {k: tuple(v) if isinstance(v, list) else v for k, v in given.items()}
 
 
 def quiet_logging() -> None:

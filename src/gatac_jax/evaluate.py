@@ -67,7 +67,7 @@ def evaluate_run(run_dir: Path, step: int | None, objects, episodes: int, seeds:
     """Gate-shaped results of one run: {objects: {name: {success, std, episodes}}, overall, overall_std, ...}.
     `actor`: "online" evaluates the trained actor, "target" its Polyak-averaged target copy."""
     from gatac_jax.training import checkpoint
-    from gatac_jax.training.trainer import init_carry, run_key
+    from gatac_jax.training.trainer import evaluator_key, init_carry
 
     if step is None:  # the latest readable checkpoint (an unreadable latest gives way to the one before, warned)
         config, progress, step, carry = checkpoint.restore_latest(run_dir, init_carry)
@@ -77,7 +77,7 @@ def evaluate_run(run_dir: Path, step: int | None, objects, episodes: int, seeds:
     if num_envs is not None:
         config = dataclasses.replace(config, num_envs=num_envs)
     # Runs that differ only in what cannot change the policy's program (seed, q, length...) share one.
-    evaluator = _evaluator(run_key(config), objects)
+    evaluator = _evaluator(evaluator_key(config), objects)
     params = carry.agent.actor_target if actor == "target" else carry.agent.actor_params
     per_seed = np.stack([evaluator.run(params, episodes, EVAL_SEED_BASE + s)["success"]
                          for s in range(seeds)])  # (seeds, K)

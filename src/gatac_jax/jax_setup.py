@@ -35,12 +35,16 @@ def import_mjx_quietly() -> None:
                                  if not _WARP_NOISE.match(line)))
 
 
-DEFAULT_CACHE_DIR = Path(os.environ.get("GATAC_JAX_CACHE", Path.home() / ".cache" / "gatac_jax" / "xla"))
+def cache_root() -> Path:
+    """The folder of everything this package caches on disk: `$GATAC_JAX_CACHE`, by default ~/.cache/gatac_jax.
+    Compiled XLA programs go to its `xla/`, object sets and their grasps to its `objects/` (`objects/library.py`)."""
+    return Path(os.environ.get("GATAC_JAX_CACHE", Path.home() / ".cache" / "gatac_jax"))
 
 
 def enable_compilation_cache(cache_dir: str | os.PathLike | None = None) -> Path:
-    """Turns on JAX's persistent compilation cache (idempotent) and returns its folder."""
-    path = Path(cache_dir) if cache_dir is not None else DEFAULT_CACHE_DIR
+    """Turns on JAX's persistent compilation cache (idempotent) in `cache_dir` (default `cache_root() / "xla"`)
+    and returns its folder."""
+    path = Path(cache_dir) if cache_dir is not None else cache_root() / "xla"
     path.mkdir(parents=True, exist_ok=True)
     jax.config.update("jax_compilation_cache_dir", str(path))
     # Cache everything that took noticeable time to compile, however small.

@@ -12,6 +12,7 @@ With no arguments it runs the `cpu` preset, sized for ~30 minutes on 2 CPU cores
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import functools
 import json
 import logging
@@ -20,156 +21,38 @@ import signal
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 from gatac_jax import cli
 from gatac_jax.jax_setup import enable_compilation_cache
-from gatac_jax.learn.augment import MODES as AUGMENT_MODES
-from gatac_jax.training.config import ALGOS, POLICY_GOALS, PRESET_DEFAULTS, TrainConfig, with_preset
+from gatac_jax.training.config import PRESET_DEFAULTS, RESUMABLE_CHANGES, TrainConfig, with_preset
 
 log = logging.getLogger("gatac_jax.train")
 
 
-def parse_args(argv: list[str]) -> tuple[argparse.Namespace, TrainConfig]:
-    d = TrainConfig()
-    cpu = PRESET_DEFAULTS["cpu"]
+def parse_args(argv: list[str]) -> tuple[argparse.Namespace, TrainConfig, dict[str, Any]]:
+    """(the options, the run's config, the config fields the command line set)."""
+    # Every TrainConfig field is an option (`cli.add_config_options`); --help shows the defaults of the preset that
+    # the command line names, so the preset is read first (a bad one is the full parser's to report).
+    preset = argparse.ArgumentParser(add_help=False)
+    preset.add_argument("--preset", nargs="?")
+    chosen = preset.parse_known_args(argv)[0].preset
+    defaults = with_preset(chosen) if chosen in PRESET_DEFAULTS else TrainConfig()
     p = cli.ArgumentParser(prog="python -m gatac_jax.train", description=__doc__,
                            formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--algo", choices=ALGOS, default=d.algo, help="bc, ddpg (GA-DDPG) or tac (GA-TAC; default)")
-    p.add_argument("--q", type=float, default=d.q, help=f"Tsallis entropic index, tac only (default {d.q})")
-    p.add_argument("--alpha", type=float, default=d.alpha, help=f"entropy weight, tac only (default {d.alpha})")
-    p.add_argument("--max-std", type=float, help="upper bound of the policy's std before the tanh, tac only "
-                                                 "(default: TAC's, e^2)")
-    p.add_argument("--entropy-in-target", action=argparse.BooleanOptionalAction, default=None,
-                   help="tac: the critic target carries the entropy term (default; TAC's soft target); "
-                        "--no-entropy-in-target: reward-only, the paper's Eq. (7) as printed")
-    p.add_argument("--lam", type=float, default=d.lam, help=f"BC weight; RL gets 1 - lam (default {d.lam})")
-    p.add_argument("--aux-weight", type=float, help="goal-aux loss weight (default: cpu 0.1, paper 1 as GA-DDPG)")
-    p.add_argument("--encoder-lr", type=float, help="Adam learning rate of the PointNet++ encoders (default: cpu "
-                                                    "3e-3, paper 1e-3)")
-    p.add_argument("--head-lr", type=float, help="AdamW learning rate of the MLP heads (default: cpu 9e-4, paper 3e-4)")
-    p.add_argument("--tau", type=float, help=f"Polyak rate of the actor and Q1 target heads (default {d.tau}, "
-                                             "GA-DDPG's)")
-    p.add_argument("--hard-update-interval", type=int,
-                   help=f"updates between copies of the Q2 head to its target (default {d.hard_update_interval}, "
-                        "GA-DDPG's)")
-    p.add_argument("--critic-init-scale", type=float,
-                   help="the Q output layers start uniform in [-S, S] (DDPG's 3e-3), so Q starts near 0 "
-                        "(default: Xavier, as GA-DDPG)")
-    p.add_argument("--normalise", action=argparse.BooleanOptionalAction, default=None,
-                   help="scale-free encoder inputs: ball xyz / radius, cloud xyz about its centroid / 0.1 m, "
-                        "goals about the centroid (default on; beyond GA-DDPG)")
-    p.add_argument("--augment", choices=AUGMENT_MODES, default=None,
-                   help="mirror augmentation of every batch: mirror (left-right) or all (the gripper's four "
-                        "symmetries); beyond GA-DDPG")
-    p.add_argument("--aux-symmetric", action=argparse.BooleanOptionalAction, default=None,
-                   help="goal-aux loss blind to the grasp's half turn about its approach axis (beyond GA-DDPG)")
-    p.add_argument("--goal-conditioned", action=argparse.BooleanOptionalAction, default=None,
-                   help="the actor's action head also reads its own goal prediction (default on; beyond GA-DDPG)")
-    p.add_argument("--goal-set-margin", type=float,
-                   help="set-valued goal target: the goal-aux loss matches the grasp nearest the prediction among "
-                        "those at most this far (m of hand-point distance) further from the hand than the expert's "
-                        "(default 0: the expert's grasp alone, as GA-DDPG)")
-    p.add_argument("--teacher-forcing", action=argparse.BooleanOptionalAction, default=None,
-                   help="the goal-conditioned action head reads the expert's goal in the BC loss, its own "
-                        "prediction when acting (needs --goal-conditioned; beyond GA-DDPG)")
-    p.add_argument("--dense-radius", type=float,
-                   help="> 0: a dense grasp head (each encoder centre predicts the grasp nearest the hand among "
-                        "those whose contact point is within this many m of it) feeds the goal-conditioned action "
-                        "head (needs --goal-conditioned; default 0.03; 0: off, as GA-DDPG)")
-    p.add_argument("--dense-weight", type=float, help="weight of the dense grasp loss (default 1)")
-    p.add_argument("--dense-context", action=argparse.BooleanOptionalAction, default=None,
-                   help="the dense head also reads the encoder's second-layer features at its centre (needs "
-                        "--dense-radius)")
-    p.add_argument("--dense-moments", action=argparse.BooleanOptionalAction, default=None,
-                   help="the dense head also reads the mean and covariance of its ball's points (needs "
-                        "--dense-radius)")
-    p.add_argument("--seed", type=int, default=d.seed, help=f"PRNG seed (default {d.seed})")
-    p.add_argument("--preset", choices=sorted(PRESET_DEFAULTS), default="cpu",
-                   help="cpu (default: small encoder, sized for 2 cores) or paper (GA-DDPG's sizes, for a GPU)")
-    p.add_argument("--num-envs", type=int, help=f"envs per iteration (default: cpu {cpu['num_envs']}, "
-                                                f"paper {PRESET_DEFAULTS['paper']['num_envs']})")
-    p.add_argument("--updates", type=int, help=f"gradient updates in all (default: cpu {cpu['updates']}, "
-                                               f"paper {PRESET_DEFAULTS['paper']['updates']})")
-    p.add_argument("--batch-size", type=int, help="transitions per update (default: cpu 128, paper 256)")
-    p.add_argument("--updates-per-episode", type=float,
-                   help="gradient updates per collected episode (default: cpu 30 per 7 = 4.286, paper GA-DDPG's 20 "
-                        "per 7 = 2.857)")
-    p.add_argument("--replay-capacity", type=int, help="transitions per buffer (default: cpu 30000, paper 500000)")
-    p.add_argument("--store-groups", action=argparse.BooleanOptionalAction, default=None,
-                   help="store each cloud's PointNet++ grouping with its replay row (default: cpu yes, paper no)")
-    p.add_argument("--expert-ratio", type=float,
-                   help=f"probability that an iteration is an expert (DART) iteration (default {d.expert_ratio})")
-    p.add_argument("--expert-init-max", type=int,
-                   help="policy iterations: the expert acts for the first k ~ U{0..MAX} steps (default: 15, bc 0, "
-                        "as GA-DDPG)")
-    p.add_argument("--explore", action=argparse.BooleanOptionalAction, default=None,
-                   help="policy iterations explore: tac samples from its policy, ddpg adds Gaussian noise; "
-                        "--no-explore acts with tanh(mean), as bc does (default: explore)")
-    p.add_argument("--dagger-steps", type=int, nargs=2, metavar=("START", "STOP"),
-                   help=f"policy steps [START, STOP) whose states may get the expert's label (default "
-                        f"{d.dagger_steps[0]} {d.dagger_steps[1]}, GA-DDPG's)")
-    p.add_argument("--dagger-prob", type=float,
-                   help=f"probability that a step in the DAgger window is labelled (default {d.dagger_prob})")
-    p.add_argument("--label-expert-init", action=argparse.BooleanOptionalAction,
-                   help="policy iterations: label the expert-acted first steps too (default: no, as GA-DDPG)")
-    p.add_argument("--replan-candidates", type=int,
-                   help="label the learner's steps toward the grasp the expert would choose at the visited state, "
-                        "among this many nearest (GA-DDPG's DAgger replans); 0: toward the episode's first choice "
-                        f"(default {d.replan_candidates})")
-    p.add_argument("--expert-follow-margin", type=float,
-                   help="the expert's grasp of a training episode: among grasps this close (m of hand-point "
-                        "distance) to the nearest, the one nearest the actor's predicted goal; 0: the nearest "
-                        f"(default {d.expert_follow_margin})")
-    p.add_argument("--policy-goals", choices=POLICY_GOALS,
-                   help="goal of the policy iterations' rows: expert (the episode's grasp; goal-aux on successful "
-                        "episodes only, as GA-DDPG) or nearest (the grasp nearest the hand at each state; goal-aux "
-                        f"on every row) (default {d.policy_goals})")
-    p.add_argument("--objects", default=d.objects, help="train (procedural shapes; default), ycb, or a mesh "
-                                                        "file / folder (needs --scale)")
-    p.add_argument("--scale", type=float, default=None,
-                   help="mesh units -> metres, for mesh paths (of --objects and --eval-objects)")
-    p.add_argument("--object-count", type=int, default=d.object_count,
-                   help=f"procedural training shapes (default {d.object_count})")
-    p.add_argument("--eval-objects", default=d.eval_objects, help="objects of the periodic evaluation (default ycb)")
-    p.add_argument("--camera", help="wrist camera HxW (default: cpu 56x56, paper 112x112)")
-    p.add_argument("--horizon", type=int, default=d.horizon, help=f"policy steps per episode (default {d.horizon})")
-    p.add_argument("--trigger-z", type=float, nargs=2, metavar=("MIN", "MAX"),
-                   help="the grasp trigger's cage box along the approach, m in the hand frame (default "
-                        f"{d.trigger_z[0]} {d.trigger_z[1]}; Handover-Sim's: 0.06 0.11)")
+    cli.add_config_options(p, defaults)
     p.add_argument("--out", type=Path, help="run folder (default runs/<algo>[-q<q>]-seed<seed>)")
-    p.add_argument("--resume", action="store_true", help="continue from the latest checkpoint in --out")
-    p.add_argument("--eval-every", type=int, default=d.eval_every,
-                   help=f"iterations between evaluations, 0 for none (default {d.eval_every})")
-    p.add_argument("--eval-episodes", type=int, default=d.eval_episodes,
-                   help=f"episodes per evaluation over the eval objects (default {d.eval_episodes})")
-    p.add_argument("--checkpoint-every", type=int, default=d.checkpoint_every,
-                   help=f"iterations between checkpoints; one is also written at the end (default "
-                        f"{d.checkpoint_every})")
+    p.add_argument("--resume", action="store_true",
+                   help="continue from the latest checkpoint in --out, with the config it was written with; "
+                        "options given must agree with it, except " + ", ".join(
+                            "--" + f.replace("_", "-") for f in RESUMABLE_CHANGES))
     p.add_argument("--profile", type=Path, help="write a jax.profiler trace of iterations 2-3 to this folder")
     p.add_argument("--no-progress", action="store_true", help="plain log lines instead of the progress bar")
     args = p.parse_args(argv)
+    overrides = cli.config_overrides(args, defaults)
     try:
-        config = with_preset(
-            args.preset, algo=args.algo, q=args.q, alpha=args.alpha, lam=args.lam, max_std=args.max_std,
-            entropy_in_target=args.entropy_in_target, seed=args.seed,
-            aux_weight=args.aux_weight, normalise=args.normalise, augment=args.augment,
-            aux_symmetric=args.aux_symmetric, goal_conditioned=args.goal_conditioned,
-            goal_set_margin=args.goal_set_margin, teacher_forcing=args.teacher_forcing,
-            dense_radius=args.dense_radius, dense_weight=args.dense_weight, dense_context=args.dense_context,
-            dense_moments=args.dense_moments,
-            encoder_lr=args.encoder_lr, head_lr=args.head_lr, tau=args.tau,
-            hard_update_interval=args.hard_update_interval, critic_init_scale=args.critic_init_scale,
-            num_envs=args.num_envs, updates=args.updates, batch_size=args.batch_size,
-            updates_per_episode=args.updates_per_episode, replay_capacity=args.replay_capacity,
-            store_groups=args.store_groups, expert_ratio=args.expert_ratio,
-            expert_init_max=args.expert_init_max, explore=args.explore,
-            dagger_steps=tuple(args.dagger_steps) if args.dagger_steps else None, dagger_prob=args.dagger_prob,
-            label_expert_init=args.label_expert_init, replan_candidates=args.replan_candidates,
-            expert_follow_margin=args.expert_follow_margin, policy_goals=args.policy_goals,
-            objects=args.objects, scale=args.scale, object_count=args.object_count,
-            eval_objects=args.eval_objects, camera=args.camera, horizon=args.horizon, eval_every=args.eval_every,
-            trigger_z=tuple(args.trigger_z) if args.trigger_z else None,
-            eval_episodes=args.eval_episodes, checkpoint_every=args.checkpoint_every)
+        config = with_preset(overrides.get("preset", defaults.preset),
+                             **{k: v for k, v in overrides.items() if k != "preset"})
     except ValueError as err:
         p.error(str(err))
     if args.out is None:
@@ -177,7 +60,7 @@ def parse_args(argv: list[str]) -> tuple[argparse.Namespace, TrainConfig]:
         args.out = Path("runs") / f"{config.algo}{q}-seed{config.seed}"
     if args.out.exists() and not args.out.is_dir():
         p.error(f"--out {args.out} is a file, not a run folder")
-    return args, config
+    return args, config, overrides
 
 
 def _fail(message: str) -> int:
@@ -193,7 +76,7 @@ def interruptible() -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args, config = parse_args(sys.argv[1:] if argv is None else argv)
+    args, config, overrides = parse_args(sys.argv[1:] if argv is None else argv)
     interruptible()
     cli.quiet_logging()
     enable_compilation_cache()
@@ -206,6 +89,12 @@ def main(argv: list[str] | None = None) -> int:
         try:
             stored, start_progress, step = checkpoint.load_config(run_dir)
         except checkpoint.CheckpointError as err:
+            return _fail(f"--resume: {err}")
+        # The run keeps the config it was written with (whatever the defaults are today); options given on the
+        # command line must agree with it, except those that a resumed run may change.
+        try:
+            config = dataclasses.replace(stored, **overrides)
+        except ValueError as err:
             return _fail(f"--resume: {err}")
         diffs = stored.mismatches(config)
         if diffs:
@@ -231,11 +120,12 @@ def trainer_for(config: TrainConfig):
     again. Call with `run_key(config)` (`training/trainer.py`)."""
     from gatac_jax.training.trainer import Trainer
 
-    lib, eval_objects = _load_objects(config)
+    lib, eval_objects = load_objects(config)
     return Trainer(config, lib, eval_objects)
 
 
-def _load_objects(config: TrainConfig):
+def load_objects(config: TrainConfig):
+    """(training library, eval object specs or None: evaluate on the training objects) of `config`."""
     from gatac_jax.objects import library
 
     if config.eval_every == 0 or config.eval_objects == config.objects:

@@ -115,7 +115,7 @@ def test_a_choice_among_the_nearest_candidates_is_one_of_them_and_agrees_with_th
     k = 4
 
     def costs(state):  # (G,) hand-point distance from the hand to every grasp
-        rots, poss = expert._world_grasps(state)
+        rots, poss = expert.world_grasps(state)
         hand_pos, hand_rot = control.hand_pose(state.data, env.index)
         return jax.vmap(lambda r, p: hand_point_distance(hand_rot, hand_pos, r, p))(rots, poss)
 
@@ -203,7 +203,7 @@ def test_a_preferred_goal_picks_among_the_grasps_within_the_margin_only():
 
 
 def _goal_of(expert, env, state, grasp_id):
-    rot, pos = expert._world_grasps(state, grasp_id)
+    rot, pos = expert.world_grasps(state, grasp_id)
     hand_pos, hand_rot = control.hand_pose(state.data, env.index)
     return Expert.goal(hand_pos, hand_rot, pos, rot)
 
@@ -226,7 +226,7 @@ def test_the_expert_follows_a_preferred_goal_and_training_episodes_pass_the_lear
                 tiny.ensure_grasps(states, jnp.full(BATCH, -1), goals), goals)
 
     def pairwise(state):  # (G, G) hand-point distances between the grasps, in the world frame as `choose` has them
-        rots, poss = expert._world_grasps(state)
+        rots, poss = expert.world_grasps(state)
         return jax.vmap(lambda ra, pa: jax.vmap(lambda rb, pb: hand_point_distance(ra, pa, rb, pb))(rots, poss))(
             rots, poss)
 
@@ -262,7 +262,7 @@ def test_nearest_policy_goals_are_the_visited_states_nearest_grasps(setup):
     env, expert, _, _ = setup
 
     def by_hand(state):
-        rots, poss = expert._world_grasps(state)
+        rots, poss = expert.world_grasps(state)
         hand_pos, hand_rot = control.hand_pose(state.data, env.index)
         j = jnp.argmin(jax.vmap(lambda r, p: hand_point_distance(hand_rot, hand_pos, r, p))(rots, poss))
         return Expert.goal(hand_pos, hand_rot, poss[j], rots[j])

@@ -42,8 +42,8 @@ def test_aux_weight_scales_only_the_goal_terms(batch, algo):
     config = agent.AgentConfig(preset="cpu")
     state = agent.init(jax.random.PRNGKey(0), config, NUM_POINTS)
     key = jax.random.PRNGKey(2)
-    grouped = dict(batch, groups=agent._batch_groups(config, batch, ""),
-                   next_groups=agent._batch_groups(config, batch, "next_"))
+    grouped = dict(batch, groups=agent.batch_groups(config, batch, ""),
+                   next_groups=agent.batch_groups(config, batch, "next_"))
 
     def both(weight):
         loss_config = LossConfig(algo=algo, aux_weight=weight)
@@ -201,11 +201,29 @@ def test_targets_follow_at_tau_and_the_q2_head_is_copied_every_interval(tau, int
                              critic_target={"params": {"q1_0": zeros, "q2_0": zeros}}, actor_opt=None,
                              critic_opt=None, step=jnp.zeros((), jnp.int32))
     for step, copied in ((interval - 1, False), (interval, True)):
-        actor, critic = agent._update_targets(config, state, {"params": {"mean": ones}},
+        actor, critic = agent.update_targets(config, state, {"params": {"mean": ones}},
                                               {"params": {"q1_0": ones, "q2_0": ones}}, jnp.asarray(step))
         np.testing.assert_allclose(actor["params"]["mean"]["kernel"], tau)  # t + tau (o - t), t = 0, o = 1
         np.testing.assert_allclose(critic["params"]["q1_0"]["kernel"], tau)
         np.testing.assert_allclose(critic["params"]["q2_0"]["kernel"], 1.0 if copied else 0.0)
+
+
+@pytest.mark.parametrize("schedule", ["ga-ddpg", "cosine"])
+def test_adams_steps_follow_the_lr_schedule(schedule):
+    # Under a constant gradient Adam's bias-corrected step is the learning rate itself, so the parameters' change
+    # per update reads the schedule off the optimiser as the update step runs it.
+    config = agent.AgentConfig(encoder_lr=1e-2, head_lr=4e-3, lr_schedule=schedule, total_updates=8)
+    params = {"params": {"encoder": {"w": jnp.zeros(2)}, "mean": {"w": jnp.zeros(2)}}}
+    grads = jax.tree.map(jnp.ones_like, params)
+    opt = agent.optimizer(config)
+    state = opt.init(params)
+    steps = []
+    for _ in range(9):
+        updates, state = opt.update(grads, state, params)
+        steps.append([-float(updates["params"][k]["w"][0]) for k in ("encoder", "mean")])
+    t = np.arange(9)
+    factor = 0.5 * (1 + np.cos(np.pi * t / 8)) if schedule == "cosine" else np.ones(9)
+    np.testing.assert_allclose(np.asarray(steps), np.stack([1e-2 * factor, 4e-3 * factor], 1), rtol=1e-3, atol=1e-7)
 
 
 def test_critic_init_scale_starts_q_near_zero_and_keeps_the_parameter_layout():

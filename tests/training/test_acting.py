@@ -1,5 +1,7 @@
 """The acting policy of training episodes (`trainer.make_act`): which algorithms explore, and `--no-explore`."""
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -62,7 +64,7 @@ def test_max_std_bounds_the_policy_and_its_exploration(setup):
     params, obs = setup  # the log-std head is saturated: the policy's std sits at its upper bound
     spread = {}
     for max_std in (None, 0.1):
-        config = with_preset("cpu", max_std=max_std)
+        config = dataclasses.replace(with_preset("cpu"), max_std=max_std)  # None: TAC's e^2
         _, log_std, _ = config.agent_config().actor.apply(params, obs["points"], obs["valid"], obs["remaining_steps"])
         np.testing.assert_allclose(log_std, 2.0 if max_std is None else np.log(max_std), atol=1e-3)
         mean_action = actions(config, params, obs, deterministic=True)[0]

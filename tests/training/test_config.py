@@ -7,11 +7,12 @@ import jax.numpy as jnp
 import pytest
 
 from gatac_jax.training.config import TrainConfig, with_preset
-from gatac_jax.training.episodes import _last_policy_step
+from gatac_jax.training.episodes import last_policy_step
 
 
 def test_presets_and_derived_counts():
     cpu, paper = with_preset("cpu"), with_preset("paper", num_envs=7)
+    assert TrainConfig() == cpu  # the dataclass's defaults are the default run
     assert (cpu.num_envs, cpu.camera, cpu.preset) == (32, "56x56", "cpu")
     assert (paper.num_envs, paper.camera, paper.batch_size, paper.preset) == (7, "112x112", 256, "paper")
     assert paper.updates_per_iteration == 20  # GA-DDPG: 20 updates per 7 episodes
@@ -57,7 +58,7 @@ def test_round_trip_and_mismatches():
 def test_the_terminal_row_is_the_last_step_that_executed_an_action():
     # (T=5, B=3): env 0 acts for 3 steps, env 1 for all 5, env 2 never (a fall at reset would look like this).
     policy_step = jnp.array([[1, 1, 0], [1, 1, 0], [1, 1, 0], [0, 1, 0], [0, 1, 0]], bool)
-    last = _last_policy_step(policy_step)
+    last = last_policy_step(policy_step)
     assert last.astype(int).tolist() == [[0, 0, 0], [0, 0, 0], [1, 0, 0], [0, 0, 0], [0, 1, 0]]
 
 
@@ -116,7 +117,9 @@ def test_the_dense_head_reaches_the_actor_and_the_loss_and_older_checkpoints_hav
 
 
 def test_max_std_reaches_the_actor_and_older_runs_keep_tacs_bound():
-    assert with_preset("cpu").agent_config().actor.log_std_max == 2.0  # TAC's LOG_STD_MAX
+    assert abs(with_preset("cpu").agent_config().actor.log_std_max - math.log(0.1)) < 1e-12  # the default bound
+    tacs = dataclasses.replace(with_preset("cpu"), max_std=None)
+    assert tacs.agent_config().actor.log_std_max == 2.0  # TAC's LOG_STD_MAX
     mine = with_preset("cpu", max_std=0.2)
     assert abs(mine.agent_config().actor.log_std_max - math.log(0.2)) < 1e-12
     assert TrainConfig.from_dict(mine.to_dict()) == mine
@@ -127,14 +130,18 @@ def test_max_std_reaches_the_actor_and_older_runs_keep_tacs_bound():
             with_preset("cpu", max_std=bad)
 
 
-def test_target_rates_reach_the_agent_and_older_runs_keep_ga_ddpgs():
-    default = with_preset("cpu").agent_config()
+def test_critic_defaults_are_the_short_runs_and_older_runs_keep_ga_ddpgs():
+    cpu, paper = with_preset("cpu").agent_config(), with_preset("paper").agent_config()
+    assert (cpu.tau, cpu.hard_update_interval) == (5e-3, 200)  # the cpu preset's short run
+    assert (paper.tau, paper.hard_update_interval) == (1e-4, 3000)  # GA-DDPG's, at its length
+    assert cpu.critic_init_scale == paper.critic_init_scale == 3e-3
+    assert not cpu.loss.entropy_in_target
     mine = with_preset("cpu", tau=2e-3, hard_update_interval=250)
     assert (mine.agent_config().tau, mine.agent_config().hard_update_interval) == (2e-3, 250)
-    older = TrainConfig.from_dict({k: v for k, v in mine.to_dict().items()
-                                   if k not in ("tau", "hard_update_interval")})
+    changed = ("tau", "hard_update_interval", "critic_init_scale", "entropy_in_target")
+    older = TrainConfig.from_dict({k: v for k, v in mine.to_dict().items() if k not in changed})
     assert (older.tau, older.hard_update_interval) == (1e-4, 3000)  # GA-DDPG's, which every earlier run used
-    assert default.tau > 0 and default.hard_update_interval >= 1
+    assert older.critic_init_scale is None and older.entropy_in_target
     for bad in ({"tau": 0.0}, {"tau": 1.5}, {"hard_update_interval": 0}):
         with pytest.raises(ValueError, match="tau|hard-update-interval"):
             with_preset("cpu", **bad)
@@ -181,14 +188,14 @@ def test_eval_objects_from_a_mesh_path_use_the_runs_scale(tmp_path, monkeypatch)
     mesh = tmp_path / "mug.obj"
     trimesh.creation.box(extents=[50.0, 60.0, 80.0]).export(str(mesh))  # mm
     config = with_preset("cpu", objects="ycb", eval_objects=str(mesh), scale=0.001)
-    lib, eval_objects = train._load_objects(config)
+    lib, eval_objects = train.load_objects(config)
     assert lib == "training objects" and [o.name for o in eval_objects] == ["mug"]
 
 
 def test_runs_that_differ_only_in_traced_or_schedule_fields_share_one_program_key():
     # The key of `train.trainer_for` and of evaluate's evaluator: a q sweep, another seed or a longer run must reuse
     # the traced and compiled iteration; anything static must not.
-    from gatac_jax.training.trainer import run_key
+    from gatac_jax.training.trainer import evaluator_key, run_key
 
     base = with_preset("cpu")
     same = dataclasses.replace(base, seed=3, q=1.8, alpha=1e38, lam=0.5, updates=7, eval_episodes=2,
@@ -196,3 +203,19 @@ def test_runs_that_differ_only_in_traced_or_schedule_fields_share_one_program_ke
     assert run_key(same) == run_key(base)
     for static in ({"num_envs": base.num_envs + 1}, {"algo": "ddpg"}, {"batch_size": 8}, {"tau": 0.5}):
         assert run_key(dataclasses.replace(base, **static)) != run_key(base), static
+    # A cosine schedule ends at the run's last update, so there the length is part of the program.
+    cosine = dataclasses.replace(base, lr_schedule="cosine")
+    assert run_key(dataclasses.replace(cosine, updates=7)) != run_key(cosine)
+    assert run_key(dataclasses.replace(cosine, seed=3, q=1.8)) == run_key(cosine)
+    assert run_key(cosine).agent_config().total_updates == cosine.updates_in_run == 48 * 137
+    assert evaluator_key(dataclasses.replace(cosine, updates=7)) == evaluator_key(base)  # the policy reads no rate
+
+
+def test_the_lr_schedule_reaches_the_agent_and_older_runs_keep_ga_ddpgs():
+    mine = with_preset("cpu", lr_schedule="cosine", updates=1234)  # 10 iterations of 137 updates
+    assert (mine.agent_config().lr_schedule, mine.agent_config().total_updates) == ("cosine", 10 * 137)
+    assert with_preset("cpu").lr_schedule == "ga-ddpg"
+    older = TrainConfig.from_dict({k: v for k, v in mine.to_dict().items() if k != "lr_schedule"})
+    assert older.lr_schedule == "ga-ddpg"
+    with pytest.raises(ValueError, match="lr-schedule"):
+        with_preset("cpu", lr_schedule="linear")

@@ -132,7 +132,7 @@ class Expert:
         self.grasp_valid = jnp.asarray(grasp_valid)
 
     # ------------------------------------------------------------------ poses
-    def _world_grasps(self, state, grasp_id: jax.Array | None = None) -> tuple[jax.Array, jax.Array]:
+    def world_grasps(self, state, grasp_id: jax.Array | None = None) -> tuple[jax.Array, jax.Array]:
         """Grasps of the env's object in the world: rotations (G, 3, 3) and hand positions (G, 3), or only grasp
         `grasp_id`'s ((3, 3), (3,)) when given (the per-step path needs just the chosen one)."""
         obj_pos, obj_quat = self.env.object_pose(state.data)
@@ -145,7 +145,7 @@ class Expert:
     def _hand_to_grasps(self, state):
         """The object's grasps in the world (rotations (G, 3, 3), positions (G, 3)), the hand pose (pos (3,),
         rot (3, 3)) and the hand-point distance (G,) m from the hand to each grasp."""
-        rots, poss = self._world_grasps(state)
+        rots, poss = self.world_grasps(state)
         hand_pos, hand_rot = control.hand_pose(state.data, self.env.index)
         return rots, poss, hand_pos, hand_rot, hand_point_distances(hand_rot, hand_pos, rots, poss)
 
@@ -222,7 +222,7 @@ class Expert:
         Returns (action (6,), goal (7,), at_grasp () bool).
         """
         cfg, ecfg = self.config, self.env.config
-        g_rot, g_pos = self._world_grasps(state, grasp_id)
+        g_rot, g_pos = self.world_grasps(state, grasp_id)
         hand_pos, hand_rot = control.hand_pose(state.data, self.env.index)
         approach = g_rot[:, 2]
 

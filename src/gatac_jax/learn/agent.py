@@ -3,10 +3,12 @@
 Optimisers follow GA-DDPG (`ga_ddpg.md` §5.5): the PointNet encoders use Adam at 1e-3 decayed x0.3 at
 8k/16k/30k/50k/70k/90k updates; the MLP heads use Adam(W) at 3e-4 (eps 1e-5, weight decay 1e-5) decayed x0.5 at
 20k/40k/60k/80k, the critic heads with gradient-norm clipping at 0.5 (the rates are `AgentConfig`'s defaults and
-the paper preset's; the cpu preset starts at 3x both, see `TrainConfig.aux_weight`). GA-DDPG never steps the critic
+the paper preset's; the cpu preset starts at 3x both, see `TrainConfig.aux_weight`); `AgentConfig.lr_schedule`
+"cosine" replaces the step decays with a cosine decay to 0 over the run. GA-DDPG never steps the critic
 encoder's schedule, a bug; here both encoders decay. Targets: the actor heads and the critic's Q1 and goal heads are
-Polyak-averaged with tau = 1e-4 every update; the Q2 head is copied every 3000 updates (GA-DDPG's half-soft /
-half-hard scheme). Encoders have no targets.
+Polyak-averaged with tau every update; the Q2 head is copied every `hard_update_interval` updates (GA-DDPG's
+half-soft / half-hard scheme, with 1e-4 and 3000: `AgentConfig`'s defaults; the cpu preset's run is 12x shorter
+and uses 5e-3 and 200). Encoders have no targets.
 """
 
 from __future__ import annotations
@@ -22,6 +24,11 @@ from gatac_jax.learn import augment, losses, pointnet2
 from gatac_jax.learn.losses import Hyper, LossConfig
 from gatac_jax.learn.networks import Actor, Critic, log_std_upper
 from gatac_jax.learn.pointnet2 import PRESETS
+
+
+# Learning-rate schedules (`optimizer`): GA-DDPG's step decays at fixed update counts, or a cosine decay to 0 over
+# the run's `total_updates`.
+LR_SCHEDULES = ("ga-ddpg", "cosine")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -40,6 +47,8 @@ class AgentConfig:
     dense_moments: bool = False  # the dense head reads its ball's moments (`Actor.dense_moments`)
     max_std: float | None = None  # upper bound of the policy's std before the tanh (None: TAC's, e^2)
     critic_init_scale: float | None = None  # the Q output layers' initial scale (`Critic`; None: Xavier, GA-DDPG's)
+    lr_schedule: str = "ga-ddpg"  # one of LR_SCHEDULES (`optimizer`)
+    total_updates: int = 80_000  # the run's length in updates, where "cosine" reaches 0
 
     def __post_init__(self):
         if self.preset not in PRESETS:
@@ -55,6 +64,10 @@ class AgentConfig:
         if (self.dense_context or self.dense_moments) and self.loss.dense_radius <= 0:
             raise ValueError("dense_context and dense_moments are inputs of the dense grasp head: set dense_radius")
         log_std_upper(self.max_std)  # raises for a bound outside TAC's range
+        if self.lr_schedule not in LR_SCHEDULES:
+            raise ValueError(f"lr_schedule must be one of {', '.join(LR_SCHEDULES)}; got {self.lr_schedule!r}")
+        if self.total_updates < 1:
+            raise ValueError(f"total_updates must be >= 1, got {self.total_updates}")
 
     @property
     def encoder(self) -> pointnet2.PointNetConfig:
@@ -83,11 +96,25 @@ class TrainState:
     step: jax.Array
 
 
+def learning_rates(config: AgentConfig) -> tuple[optax.Schedule, optax.Schedule]:
+    """The learning-rate schedules (update count -> rate) of the encoders and of the MLP heads.
+
+    `config.lr_schedule` "ga-ddpg": GA-DDPG's step decays, the encoders' rate x0.3 at 8k, 16k, 30k, 50k, 70k and 90k
+    updates, the heads' x0.5 at 20k, 40k, 60k and 80k; "cosine": both from their rate to 0 over
+    `config.total_updates`.
+    """
+    if config.lr_schedule == "cosine":
+        return (optax.cosine_decay_schedule(config.encoder_lr, config.total_updates),
+                optax.cosine_decay_schedule(config.head_lr, config.total_updates))
+    return (optax.piecewise_constant_schedule(config.encoder_lr,
+                                              {b: 0.3 for b in (8_000, 16_000, 30_000, 50_000, 70_000, 90_000)}),
+            optax.piecewise_constant_schedule(config.head_lr, {b: 0.5 for b in (20_000, 40_000, 60_000, 80_000)}))
+
+
 def optimizer(config: AgentConfig, clip: float | None = None) -> optax.GradientTransformation:
-    """The optimiser of one network (see the module docstring); `clip`: global gradient-norm clip of its heads."""
-    encoder_lr = optax.piecewise_constant_schedule(
-        config.encoder_lr, {b: 0.3 for b in (8_000, 16_000, 30_000, 50_000, 70_000, 90_000)})
-    head_lr = optax.piecewise_constant_schedule(config.head_lr, {b: 0.5 for b in (20_000, 40_000, 60_000, 80_000)})
+    """The optimiser of one network (see the module docstring and `learning_rates`); `clip`: global gradient-norm
+    clip of its heads."""
+    encoder_lr, head_lr = learning_rates(config)
     head = optax.adamw(head_lr, eps=1e-5, weight_decay=1e-5)
     if clip is not None:
         head = optax.chain(optax.clip_by_global_norm(clip), head)
@@ -118,7 +145,10 @@ def init(key: jax.Array, config: AgentConfig, num_points: int) -> TrainState:
     )
 
 
-def _update_targets(config: AgentConfig, state: TrainState, actor_params, critic_params, step):
+def update_targets(config: AgentConfig, state: TrainState, actor_params, critic_params, step):
+    """The targets after update `step`: the actor's and the critic's Polyak-averaged toward the new parameters at
+    `config.tau`, and the critic's Q2 head copied outright every `config.hard_update_interval` updates. Returns
+    (actor_target, critic_target)."""
     def soft(target, online):
         return jax.tree.map(lambda t, o: t + config.tau * (o - t), target, online)
 
@@ -143,7 +173,7 @@ def grouping_rows(config: AgentConfig, rows: dict[str, jax.Array]) -> dict[str, 
     return out
 
 
-def _batch_groups(config: AgentConfig, batch: dict[str, jax.Array], prefix: str) -> pointnet2.Groups:
+def batch_groups(config: AgentConfig, batch: dict[str, jax.Array], prefix: str) -> pointnet2.Groups:
     """The grouping of the batch's `prefix` clouds: as stored with the rows, else computed here."""
     if prefix + "groups_centres1" in batch:
         return pointnet2.Groups(*(batch[f"{prefix}groups_{name}"].astype(jnp.int32) if "ok" not in name
@@ -161,7 +191,7 @@ def update(config: AgentConfig, state: TrainState, batch: dict[str, jax.Array], 
     k_critic, k_actor, k_augment = jax.random.split(key, 3)
     actor_apply, critic_apply = config.actor.apply, config.critic.apply
     batch = augment.augment_batch(batch, k_augment, config.augment)
-    batch = dict(batch, groups=_batch_groups(config, batch, ""), next_groups=_batch_groups(config, batch, "next_"))
+    batch = dict(batch, groups=batch_groups(config, batch, ""), next_groups=batch_groups(config, batch, "next_"))
     step = state.step + 1
     apply_rl = ((step % config.loss.policy_delay) == 0).astype(jnp.float32)
 
@@ -177,7 +207,7 @@ def update(config: AgentConfig, state: TrainState, batch: dict[str, jax.Array], 
     a_updates, actor_opt = optimizer(config).update(a_grads, state.actor_opt, state.actor_params)
     critic_params = optax.apply_updates(state.critic_params, c_updates)
     actor_params = optax.apply_updates(state.actor_params, a_updates)
-    actor_target, critic_target = _update_targets(config, state, actor_params, critic_params, step)
+    actor_target, critic_target = update_targets(config, state, actor_params, critic_params, step)
     metrics = {"critic_loss": c_loss, "actor_loss": a_loss, **c_metrics, **a_metrics,
                "critic_grad_norm": optax.tree.norm(c_grads), "actor_grad_norm": optax.tree.norm(a_grads)}
     return TrainState(actor_params, critic_params, actor_target, critic_target, actor_opt, critic_opt, step), metrics

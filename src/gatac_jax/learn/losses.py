@@ -21,7 +21,7 @@ goal_set_points (B, G, 6, 3) and goal_set_valid (B, G), the grasps of the row's 
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, Literal, NamedTuple
+from typing import Any, Literal, NamedTuple, get_args
 
 import jax
 import jax.numpy as jnp
@@ -33,6 +33,7 @@ from gatac_jax.sim.geometry import euler_sxyz_to_matrix, quat_wxyz_to_matrix
 from gatac_jax.sim.gripper import CONTROL_POINTS, CONTROL_POINTS_ROTZ
 
 Algorithm = Literal["bc", "ddpg", "tac"]
+ALGOS: tuple[str, ...] = get_args(Algorithm)  # BC, GA-DDPG, GA-TAC: the one list of them
 
 
 
@@ -84,8 +85,8 @@ class LossConfig:
     entropy_in_target: bool = True
 
     def __post_init__(self):
-        if self.algo not in ("bc", "ddpg", "tac"):
-            raise ValueError(f"algo must be one of bc, ddpg, tac; got {self.algo!r}")
+        if self.algo not in ALGOS:
+            raise ValueError(f"algo must be one of {', '.join(ALGOS)}; got {self.algo!r}")
         if self.aux_weight < 0:
             raise ValueError(f"aux_weight must be >= 0, got {self.aux_weight}")
         if self.goal_set_margin < 0:

@@ -22,6 +22,7 @@ from typing import Any
 
 import numpy as np
 
+from gatac_jax.jax_setup import cache_root
 from gatac_jax.objects import procedural, ycb
 from gatac_jax.objects.grasps import MAX_CANDIDATES, sample_grasps
 from gatac_jax.objects.mesh_import import import_objects, mesh_files
@@ -34,8 +35,7 @@ TRAIN_COUNT = 500
 
 
 def cache_dir() -> Path:
-    root = Path(os.environ.get("GATAC_JAX_CACHE", Path.home() / ".cache" / "gatac_jax"))
-    return root / "objects"
+    return cache_root() / "objects"
 
 
 def spec_to_json(obj: ObjectSpec) -> dict[str, Any]:

@@ -1,9 +1,11 @@
 """TrainConfig: every default of a training run, its presets, and its round trip through a checkpoint.
 
 Defaults follow GA-DDPG's protocol (`ga_ddpg.md` §4.3, §5.5) except where a 2-core CPU forces smaller numbers
-(those are the `cpu` preset's values and say so) and for three learner changes beyond GA-DDPG that the
-measurements of docs/results.md put in: scale-free encoder inputs, a goal-conditioned action head and a dense
-grasp head (`TrainConfig.normalise`, `goal_conditioned`, `dense_radius`). Everything here is static (shapes,
+(those are the `cpu` preset's values and say so, among them the target rates of its short run) and for changes
+beyond GA-DDPG that the measurements of docs/results.md put in: scale-free encoder inputs, a goal-conditioned
+action head and a dense grasp head (`TrainConfig.normalise`, `goal_conditioned`, `dense_radius`), Q output layers
+that start near 0 (`critic_init_scale`) and, for GA-TAC, a reward-only critic target and a bounded policy std
+(`entropy_in_target`, `max_std`). Everything here is static (shapes,
 counts, switches) except q, alpha and lam, which enter the compiled program as traced arrays (`losses.Hyper`), so
 a q sweep reuses one compile.
 """
@@ -15,36 +17,36 @@ import math
 from typing import Any
 
 from gatac_jax.config import EnvConfig
-from gatac_jax.learn.agent import AgentConfig
+from gatac_jax.learn.agent import LR_SCHEDULES, AgentConfig
 from gatac_jax.learn.augment import MODES as AUGMENT_MODES
-from gatac_jax.learn.losses import Hyper, LossConfig
+from gatac_jax.learn.losses import ALGOS, Hyper, LossConfig
 from gatac_jax.learn.networks import log_std_upper
 from gatac_jax.learn.pointnet2 import PRESETS
 from gatac_jax.sim.camera import parse_camera
 
-ALGOS = ("bc", "ddpg", "tac")
 POLICY_GOALS = ("expert", "nearest")  # TrainConfig.policy_goals
 
-# Per-preset defaults: what differs between a 2-core CPU run and the paper's scale.
+# Per-preset defaults. TrainConfig's own defaults are the `cpu` preset, the default run: ~30 minutes on 2 cores
+# (docs/results.md), a small encoder, a 56x56 camera (a quarter of the rays; the cloud is accumulated over steps
+# anyway), 32 envs per iteration and buffers of 30k transitions each. Its replay also stores each cloud's
+# PointNet++ grouping (recomputing it per update cost more than the networks). Its learning rates are 3x
+# GA-DDPG's and its goal-aux weight a tenth (see TrainConfig.aux_weight). It runs 1.5x GA-DDPG's updates per
+# episode (30 per 7), 6500 updates in 49 iterations: with GA-DDPG's network 24.0 % YCB success in 26 min, with the
+# default learner and critic 49.3 % and 44.1 % (seeds 0, 1) in ~28 min (docs/results.md, 30 x 1 episodes). With
+# Handover-Sim's trigger box (TrainConfig.trigger_z) it gave 10.4 %, against 8.6 % with 40/7 and 6000 updates in
+# 34 iterations; 60/7 and 9000 updates in 34 iterations did not beat the latter: more episodes help here, more
+# updates on the same ones do not. The rollouts, not the updates, are most of a CPU iteration. Its target networks
+# follow 50x faster than GA-DDPG's (tau 5e-3, the Q2 head copied every 200 updates): with GA-DDPG's rates a
+# 6.5k-update run keeps its targets near their initialisation, and the critics' mean Q ended at -1.1 to -1.6
+# against rewards in [0, 1] (docs/results.md, "The critic of a short run").
+# Another preset lists the fields where it differs from those.
 PRESET_DEFAULTS: dict[str, dict[str, Any]] = {
-    # ~30 minutes on 2 cores (docs/results.md): a small encoder, a 56x56 camera (a quarter of the rays; the cloud
-    # is accumulated over steps anyway), 32 envs per iteration and buffers of 30k transitions each.
-    # Its replay also stores each cloud's PointNet++ grouping (recomputing it per update cost more than the networks).
-    # Its learning rates are 3x GA-DDPG's and its goal-aux weight a tenth (see TrainConfig.aux_weight). It runs
-    # 1.5x GA-DDPG's updates per episode (30 per 7), 6500 updates in 49 iterations: with GA-DDPG's network 24.0 %
-    # YCB success in 26 min, with the default learner 39.3 % and 44.8 % (seeds 0, 1) in ~30 min
-    # (docs/results.md). With Handover-Sim's trigger box (TrainConfig.trigger_z) it gave 10.4 %, against 8.6 % with
-    # 40/7 and 6000 updates in 34 iterations; 60/7 and 9000 updates in 34 iterations did not beat the latter: more
-    # episodes help here, more updates on the same ones do not. The rollouts, not the updates, are most of a CPU
-    # iteration.
-    "cpu": {"num_envs": 32, "batch_size": 128, "camera": "56x56", "replay_capacity": 30_000, "updates": 6_500,
-            "updates_per_episode": 30 / 7, "store_groups": True, "aux_weight": 0.1, "encoder_lr": 3e-3,
-            "head_lr": 9e-4},
+    "cpu": {},
     # GA-DDPG's scale: its encoder, 112x112 camera, batch 256, 500k-transition buffers, 80k updates.
     # A GPU groups a batch in well under a millisecond, so its 2 x 500k rows do not store the grouping (+37 KB each).
     "paper": {"num_envs": 256, "batch_size": 256, "camera": "112x112", "replay_capacity": 500_000,
               "updates": 80_000, "updates_per_episode": 20 / 7, "store_groups": False, "aux_weight": 1.0,
-              "encoder_lr": 1e-3, "head_lr": 3e-4},
+              "encoder_lr": 1e-3, "head_lr": 3e-4, "tau": 1e-4, "hard_update_interval": 3000},
 }
 
 # Fields that may change when a run is resumed; every other field must match the checkpoint's.
@@ -59,39 +61,61 @@ FIELDS_ADDED_LATER: dict[str, Any] = {"trigger_z": [0.06, 0.11], "normalise": Fa
                                        "store_objects": False, "dense_radius": 0.0, "dense_weight": 1.0,
                                        "dense_context": False, "dense_moments": False, "max_std": None,
                                        "tau": 1e-4, "hard_update_interval": 3000,
-                                       "entropy_in_target": True, "critic_init_scale": None}
+                                       "entropy_in_target": True, "critic_init_scale": None,
+                                       "lr_schedule": "ga-ddpg"}
+
+
+def option(default: Any, help: str, **cli: Any) -> Any:
+    """A TrainConfig field: its default and its command-line help, and in `cli` what else the option needs
+    (argparse's `choices`, `metavar`; `default_text` where --help should say more than the value)."""
+    return dataclasses.field(default=default, metadata={"help": help, **cli})
 
 
 @dataclasses.dataclass(frozen=True)
 class TrainConfig:
-    algo: str = "tac"  # bc | ddpg (GA-DDPG) | tac (GA-TAC)
-    q: float = 1.5  # Tsallis entropic index (tac)
-    # Entropy weight (tac). TAC's constant default is 0.2, for dense locomotion rewards; with this task's sparse
-    # reward (1 per successful episode) 0.2 drove the policy's std to its maximum within two iterations (a
-    # near-uniform exploration that never succeeded), so the default here is 0.01.
-    alpha: float = 0.01
-    lam: float = 0.9  # BC weight; the RL term gets 1 - lam (GA-DDPG: 1 - mix_policy_ratio 0.1)
-    # Upper bound of GA-TAC's policy std before the tanh (None: TAC's, e^2). The critic of the sparse reward hardly
-    # pulls the std down, so the entropy term holds it at the bound or at the squashed Gaussian's near-uniform
-    # maximum (std ~0.8), whichever is lower (`Actor.log_std_max`).
-    max_std: float | None = None
-    # The critic target carries the entropy term (TAC's soft target); False: the paper's Eq. (7) as printed, whose
-    # target is reward-only (`LossConfig.entropy_in_target`).
-    entropy_in_target: bool = True
+    """Every setting of a training run. The defaults are the `cpu` preset's run; `with_preset` gives another
+    preset's. Each field's `help` (`option`) is its command-line help (`python -m gatac_jax.train --help`,
+    generated from these fields by `cli.add_config_options`); the comments say why a value is what it is."""
+
+    algo: str = option("tac", "bc, ddpg (GA-DDPG) or tac (GA-TAC)", choices=ALGOS)
+    q: float = option(1.5, "Tsallis entropic index, tac only")
+    # TAC's constant default is 0.2, for dense locomotion rewards; with this task's sparse reward (1 per successful
+    # episode) 0.2 drove the policy's std to its maximum within two iterations (a near-uniform exploration that never
+    # succeeded), so the default here is 0.01.
+    alpha: float = option(0.01, "entropy weight, tac only")
+    lam: float = option(0.9, "BC weight; the RL term gets 1 - lam (GA-DDPG: 1 - mix_policy_ratio 0.1)")
+    # The critic of the sparse reward hardly pulls the std down, so the entropy term holds it at the bound or at the
+    # squashed Gaussian's near-uniform maximum (std ~0.8), whichever is lower (`Actor.log_std_max`). The default
+    # 0.1 is the scale of GA-DDPG's exploration noise: at std ~0.8 GA-TAC's policy iterations grasped 4 % of the time
+    # and its critic learned the value of that policy; bounded at 0.1, 26-42 % (docs/results.md). Beyond the paper.
+    # None: TAC's bound, e^2.
+    max_std: float | None = option(0.1, "upper bound of the policy's std before the tanh, tac only (none: TAC's "
+                                        "own, e^2)")
+    # False: the paper's Eq. (7) as printed, whose target is reward-only, so Q estimates the task's value in [0, 1]
+    # rather than entropy terms of several units early in a run (`LossConfig.entropy_in_target`).
+    entropy_in_target: bool = option(False, "tac: the critic target carries the entropy term, as TAC's soft "
+                                            "target (no: reward-only, the paper's Eq. (7) as printed)")
     # Goal-aux weight (GA-DDPG: 1) and Adam learning rates of the encoders and the MLP heads (GA-DDPG: 1e-3, 3e-4).
     # The cpu preset uses 0.1, 3e-3 and 9e-4: offline BC on the expert buffer of a default run (15k rows, 3000
     # updates) reached a held-out point-matching loss of 1.78 cm with them and ~2.0 cm with GA-DDPG's values; the
     # aux loss (3x the BC loss in size) dominated the small shared encoder's gradient (docs/results.md).
-    aux_weight: float = 0.1
-    encoder_lr: float = 3e-3
-    head_lr: float = 9e-4
-    # Target networks (GA-DDPG: the actor and Q1 heads Polyak-averaged with tau 1e-4 every update, the Q2 head copied
-    # every 3000 updates, over 80k updates: ~8 time constants and ~27 copies per run).
-    tau: float = 1e-4
-    hard_update_interval: int = 3000
-    # The Q output layers start uniform in [-s, s] for this s (DDPG's 3e-3), so Q starts near 0; None: Xavier, as
-    # GA-DDPG's (`Critic.critic_init_scale`).
-    critic_init_scale: float | None = None
+    aux_weight: float = option(0.1, "goal-aux loss weight (GA-DDPG: 1)")
+    encoder_lr: float = option(3e-3, "Adam learning rate of the PointNet++ encoders (GA-DDPG: 1e-3)")
+    head_lr: float = option(9e-4, "AdamW learning rate of the MLP heads (GA-DDPG: 3e-4)")
+    # "ga-ddpg": its step decays at fixed update counts (8k, 16k, ... for the encoders; 20k, 40k, ... for the heads),
+    # which a 6.5k-update run never reaches; "cosine": from the rates above to 0 over `updates`.
+    lr_schedule: str = option("ga-ddpg", "learning-rate decay of both networks: ga-ddpg (its steps: the encoders' "
+                                         "at 8k, 16k, ... updates, the heads' at 20k, 40k, ...) or cosine (to 0 "
+                                         "at the run's last update; a resumed run with other --updates changes "
+                                         "its schedule)", choices=LR_SCHEDULES)
+    # GA-DDPG: the actor and Q1 heads Polyak-averaged with tau 1e-4 every update, the Q2 head copied every 3000
+    # updates, over 80k updates: ~8 time constants and ~27 copies per run; the paper preset's. The cpu preset's 5e-3
+    # and 200 give its 6.5k updates ~33 time constants and ~32 copies.
+    tau: float = option(5e-3, "Polyak rate of the actor and Q1 target heads (GA-DDPG: 1e-4)")
+    hard_update_interval: int = option(200, "updates between copies of the Q2 head to its target (GA-DDPG: 3000)")
+    # So that Q starts near 0 and the bootstrapped targets carry no random initial function (`Critic`).
+    critic_init_scale: float | None = option(3e-3, "the Q output layers start uniform in [-S, S], DDPG's (none: "
+                                                   "Xavier, GA-DDPG's)", metavar="S")
     # Learner changes beyond GA-DDPG, for every algorithm (docs/results.md measures them): scale-free encoder
     # inputs (`PointNetConfig.normalise`), mirror augmentation of the batches (`learn/augment.py`), and goal-aux
     # losses blind to a grasp's half turn about its approach axis (`LossConfig.aux_symmetric`), and an action head
@@ -99,77 +123,98 @@ class TrainConfig:
     # goal-conditioned action head, fed by the dense grasp head below: over two training seeds they lift the cpu
     # default from 23.0 % to 42.0 % YCB success (the GA-DDPG network: --no-normalise --no-goal-conditioned
     # --dense-radius 0; docs/results.md, the ablation table).
-    normalise: bool = True
-    augment: str = "none"
-    aux_symmetric: bool = False
-    goal_conditioned: bool = True
-    # A set-valued goal target (`LossConfig.goal_set_margin`, m; 0: the row's goal alone, GA-DDPG's) and teacher
-    # forcing of the goal-conditioned action head (`LossConfig.teacher_forcing`), beyond GA-DDPG: together the
-    # goal head may pick any grasp the cloud cannot tell from the expert's choice, and the action head turns it
-    # into an action.
-    goal_set_margin: float = 0.0
-    teacher_forcing: bool = False
-    # A dense grasp head (`LossConfig.dense_radius`, m; 0: off) whose grasp nearest the hand feeds the
-    # goal-conditioned action head, and the weight of its loss; beyond GA-DDPG.
-    dense_radius: float = 0.03
-    dense_weight: float = 1.0
-    # What the dense head reads besides its ball (`Actor.dense_context`, `Actor.dense_moments`).
-    dense_context: bool = False
-    dense_moments: bool = False
-    seed: int = 0
-    preset: str = "cpu"  # encoder size (learn/pointnet2.py) and the defaults in PRESET_DEFAULTS
-    objects: str = "train"  # train (procedural shapes), ycb, or a mesh file / folder
-    scale: float | None = None  # mesh units -> m, for mesh paths (of objects and eval_objects)
-    object_count: int = 500  # procedural training shapes (objects == "train")
-    eval_objects: str = "ycb"
-    num_envs: int = 32  # envs per rollout iteration (one episode each)
-    batch_size: int = 128  # transitions per update: half expert buffer, half online buffer
-    updates: int = 6_500  # gradient updates in all (the run's length)
-    updates_per_episode: float = 20 / 7  # GA-DDPG: 20 updates per iteration of 7 one-episode workers
-    replay_capacity: int = 30_000  # transitions per buffer (expert and online)
-    store_groups: bool = True  # rows keep both clouds' PointNet++ grouping (`replay.group_spec`), computed once
-    store_objects: bool = True  # rows keep their object's id and pose in the hand frame (`replay.OBJECT_FIELDS`)
-    warmup_iterations: int = 1  # first iterations: expert episodes only, no updates (GA-DDPG fills for 10)
-    expert_ratio: float = 0.5  # probability that an iteration is an expert (DART) iteration
-    # Policy iterations: the expert acts for the first k ~ U{0..max} steps (GA-DDPG: 15 for its RL agents); None
-    # is the algorithm's own, 15, or 0 for bc (GA-DDPG's BC acts from the first step). See `expert_init_steps`.
-    expert_init_max: int | None = None
-    # Policy iterations explore: tac samples from its policy, ddpg adds clipped Gaussian noise to tanh(mean).
+    normalise: bool = option(True, "scale-free encoder inputs: ball xyz / radius, cloud xyz about its centroid / "
+                                   "0.1 m, goals about the centroid (beyond GA-DDPG)")
+    augment: str = option("none", "mirror augmentation of every batch: mirror (left-right) or all (the gripper's "
+                                  "four symmetries); beyond GA-DDPG", choices=AUGMENT_MODES)
+    aux_symmetric: bool = option(False, "goal-aux loss blind to the grasp's half turn about its approach axis "
+                                        "(beyond GA-DDPG)")
+    goal_conditioned: bool = option(True, "the actor's action head also reads its own goal prediction (beyond "
+                                          "GA-DDPG)")
+    # A set-valued goal target (`LossConfig.goal_set_margin`) and teacher forcing of the goal-conditioned action head
+    # (`LossConfig.teacher_forcing`), beyond GA-DDPG: together the goal head may pick any grasp the cloud cannot tell
+    # from the expert's choice, and the action head turns it into an action.
+    goal_set_margin: float = option(0.0, "set-valued goal target: the goal-aux loss matches the grasp nearest the "
+                                         "prediction among those at most this far (m of hand-point distance) "
+                                         "further from the hand than the expert's (0: the expert's grasp alone, "
+                                         "as GA-DDPG)")
+    teacher_forcing: bool = option(False, "the goal-conditioned action head reads the expert's goal in the BC loss, "
+                                          "its own prediction when acting (needs --goal-conditioned; beyond "
+                                          "GA-DDPG)")
+    # Beyond GA-DDPG (`LossConfig.dense_radius`).
+    dense_radius: float = option(0.03, "> 0: a dense grasp head (each encoder centre predicts the grasp nearest "
+                                       "the hand among those whose contact point is within this many m of it) "
+                                       "feeds the goal-conditioned action head (needs --goal-conditioned; 0: off, "
+                                       "as GA-DDPG)")
+    dense_weight: float = option(1.0, "weight of the dense grasp loss")
+    dense_context: bool = option(False, "the dense head also reads the encoder's second-layer features at its "
+                                        "centre (needs --dense-radius; `Actor.dense_context`)")
+    dense_moments: bool = option(False, "the dense head also reads the mean and covariance of its ball's points "
+                                        "(needs --dense-radius; `Actor.dense_moments`)")
+    seed: int = option(0, "PRNG seed")
+    preset: str = option("cpu", "cpu (small encoder, sized for 2 cores) or paper (GA-DDPG's sizes, for a GPU); "
+                                "sets the defaults shown here", choices=tuple(PRESET_DEFAULTS), default_text="cpu")
+    objects: str = option("train", "train (procedural shapes), ycb, or a mesh file / folder (needs --scale)")
+    scale: float | None = option(None, "mesh units -> metres, for mesh paths (of --objects and --eval-objects)")
+    object_count: int = option(500, "procedural training shapes (--objects train)")
+    eval_objects: str = option("ycb", "objects of the periodic evaluation")
+    num_envs: int = option(32, "envs per rollout iteration (one episode each)")
+    batch_size: int = option(128, "transitions per update: half expert buffer, half online buffer")
+    updates: int = option(6_500, "gradient updates in all (the run's length)")
+    # GA-DDPG: 20 updates per iteration of 7 one-episode workers, the paper preset's; the cpu preset's 1.5x that.
+    updates_per_episode: float = option(30 / 7, "gradient updates per collected episode (GA-DDPG's: 20 per 7)")
+    replay_capacity: int = option(30_000, "transitions per buffer (expert and online)")
+    store_groups: bool = option(True, "rows keep both clouds' PointNet++ grouping, computed once "
+                                      "(`replay.group_spec`)")
+    store_objects: bool = option(True, "rows keep their object's id and pose in the hand frame "
+                                       "(`replay.OBJECT_FIELDS`; the dense head needs them)")
+    warmup_iterations: int = option(1, "first iterations: expert episodes only, no updates (GA-DDPG fills for 10)")
+    expert_ratio: float = option(0.5, "probability that an iteration is an expert (DART) iteration")
+    # None is the algorithm's own, 15, or 0 for bc (GA-DDPG's BC acts from the first step). See
+    # `expert_init_steps`.
+    expert_init_max: int | None = option(None, "policy iterations: the expert acts for the first k ~ U{0..MAX} "
+                                               "steps", default_text="none: 15, bc 0, as GA-DDPG", metavar="MAX")
     # False: they act with tanh(mean), as bc always does (its exploration is the expert's DART and DAgger labels).
-    explore: bool = True
-    dagger_steps: tuple[int, int] = (6, 18)  # policy steps whose states may get an expert label, [start, stop)
-    dagger_prob: float = 0.5
-    # Policy iterations: also label the expert-acted first k steps (their action is the expert's). GA-DDPG keeps
-    # them unlabelled (`expert_flag` 0).
-    label_expert_init: bool = False
-    # Policy iterations: > 0 labels the learner's steps toward the grasp the expert would choose at the visited
-    # state, among this many nearest candidates (`Expert.replan`), as GA-DDPG's DAgger replans with OMG (whose
-    # goal-set projection chooses the goal again); 0 labels them toward the grasp chosen at the episode's start.
-    replan_candidates: int = 0
-    # > 0: the expert's grasp of each training episode is, among the grasps of its best tier within this
-    # hand-point distance (m) of the nearest, the one nearest the actor's predicted goal at the reset
-    # (`ExpertConfig.follow_margin`); 0: the nearest (GA-DDPG's choice is OMG's, from the start configuration).
-    expert_follow_margin: float = 0.0
-    # The goal stored with the rows of policy iterations: "expert", the grasp of the DAgger labels (the episode's,
-    # or the replanned one with replan_candidates), on which the goal-aux losses train only if the episode
-    # succeeded (GA-DDPG); "nearest", the grasp nearest the hand at each visited state (GA-DDPG's goal for explore
-    # episodes without DAgger), on which they train on every row (`LossConfig.aux_on_policy_rows`), so the goal
-    # heads also learn the learner's own states.
-    policy_goals: str = "expert"
-    explore_noise: float = 0.1  # ddpg: Gaussian std as a fraction of each action limit ...
-    explore_noise_clip: float = 0.25  # ... clipped at this fraction
-    horizon: int = 30
-    camera: str = "56x56"  # HxW of the wrist camera
-    # The point-cloud grasp trigger's cage box along the approach (hand z, m). Handover-Sim's box reaches 0.11 m
-    # (the fingertips) and fires about one 1.6 cm approach step before the expert's grasp: the expert itself,
-    # closing on it, lifts 66 % of the YCB proxies; with 0.09 m, 92 % (docs/results.md). GA-DDPG's own tabletop
-    # trigger is stricter still (object pixels closer than 4.5 cm to the camera: hand z < 0.081 m).
-    trigger_z: tuple[float, float] = EnvConfig.trigger_z_range  # (0.06, 0.09)
-    # Iterations between evaluations (0: none; a run also evaluates at its end). Each evaluation of the cpu run
-    # takes ~35 s of its ~30 minutes on 2 cores, so the default evaluates at iteration 25 and at the end.
-    eval_every: int = 25
-    eval_episodes: int = 36  # episodes per evaluation, spread over the eval objects
-    checkpoint_every: int = 10  # iterations between checkpoints (and one at the end)
+    explore: bool = option(True, "policy iterations explore: tac samples from its policy, ddpg adds clipped "
+                                 "Gaussian noise to tanh(mean) (no: tanh(mean), as bc)")
+    dagger_steps: tuple[int, int] = option((6, 18), "policy steps [START, STOP) whose states may get the expert's "
+                                                    "label (GA-DDPG's 6 18)", metavar=("START", "STOP"))
+    dagger_prob: float = option(0.5, "probability that a step in the DAgger window is labelled")
+    # GA-DDPG keeps them unlabelled (`expert_flag` 0).
+    label_expert_init: bool = option(False, "policy iterations: label the expert-acted first steps too")
+    # As GA-DDPG's DAgger replans with OMG (whose goal-set projection chooses the goal again); `Expert.replan`.
+    replan_candidates: int = option(0, "label the learner's steps toward the grasp the expert would choose at the "
+                                       "visited state, among this many nearest; 0: toward the episode's first "
+                                       "choice")
+    # Among the grasps of the best tier (`ExpertConfig.follow_margin`); GA-DDPG's choice is OMG's, from the start
+    # configuration.
+    expert_follow_margin: float = option(0.0, "the expert's grasp of a training episode: among grasps this close "
+                                              "(m of hand-point distance) to the nearest, the one nearest the "
+                                              "actor's predicted goal at the reset; 0: the nearest")
+    # "nearest" is GA-DDPG's goal for explore episodes without DAgger; with it the goal-aux losses train on every
+    # policy row (`LossConfig.aux_on_policy_rows`), so the goal heads also learn the learner's own states.
+    policy_goals: str = option("expert", "goal of the policy iterations' rows: expert (the grasp of the DAgger "
+                                         "labels; goal-aux on successful episodes only, as GA-DDPG) or nearest "
+                                         "(the grasp nearest the hand at each state; goal-aux on every row)",
+                               choices=POLICY_GOALS)
+    explore_noise: float = option(0.1, "ddpg: exploration noise, Gaussian std as a fraction of each action limit")
+    explore_noise_clip: float = option(0.25, "ddpg: the exploration noise is clipped at this fraction of each "
+                                             "action limit")
+    horizon: int = option(30, "policy steps per episode")
+    camera: str = option("56x56", "wrist camera HxW")
+    # Handover-Sim's box reaches 0.11 m (the fingertips) and fires about one 1.6 cm approach step before the
+    # expert's grasp: the expert itself, closing on it, lifts 66 % of the YCB proxies; with 0.09 m, 92 %
+    # (docs/results.md). GA-DDPG's own tabletop trigger is stricter still (object pixels closer than 4.5 cm to the
+    # camera: hand z < 0.081 m).
+    trigger_z: tuple[float, float] = option(EnvConfig.trigger_z_range, "the grasp trigger's cage box along the "
+                                                                       "approach, m in the hand frame "
+                                                                       "(Handover-Sim's: 0.06 0.11)",
+                                            metavar=("MIN", "MAX"))
+    # Each evaluation of the cpu run takes ~35 s of its ~30 minutes on 2 cores, so the default evaluates at
+    # iteration 25 and at the end.
+    eval_every: int = option(25, "iterations between evaluations, 0 for none (a run also evaluates at its end)")
+    eval_episodes: int = option(36, "episodes per evaluation, spread over the eval objects")
+    checkpoint_every: int = option(10, "iterations between checkpoints; one is also written at the end")
 
     def __post_init__(self):
         def need(ok: bool, message: str):
@@ -191,6 +236,8 @@ class TrainConfig:
         need(self.aux_weight >= 0, f"aux-weight must be >= 0, got {self.aux_weight}")
         need(self.encoder_lr > 0 and self.head_lr > 0, "encoder-lr and head-lr must be > 0")
         need(0.0 < self.tau <= 1.0, f"tau must be in (0, 1], got {self.tau}")
+        need(self.lr_schedule in LR_SCHEDULES,
+             f"lr-schedule must be one of {', '.join(LR_SCHEDULES)}; got {self.lr_schedule!r}")
         need(self.critic_init_scale is None or self.critic_init_scale > 0,
              f"critic-init-scale must be > 0, got {self.critic_init_scale}")
         for name in ("num_envs", "batch_size", "updates", "replay_capacity", "horizon", "eval_episodes",
@@ -249,6 +296,11 @@ class TrainConfig:
         return max(1, round(self.updates_per_episode * self.num_envs))
 
     @property
+    def updates_in_run(self) -> int:
+        """The updates a run does: `updates` rounded up to whole iterations (the cosine schedule ends there)."""
+        return (self.iterations - self.warmup_iterations) * self.updates_per_iteration
+
+    @property
     def iterations(self) -> int:
         """Rollout iterations to reach `updates` (warm-up iterations do no updates)."""
         return self.warmup_iterations + math.ceil(self.updates / self.updates_per_iteration)
@@ -270,7 +322,8 @@ class TrainConfig:
                            augment=self.augment, goal_conditioned=self.goal_conditioned,
                            dense_context=self.dense_context, dense_moments=self.dense_moments,
                            max_std=self.max_std, tau=self.tau, hard_update_interval=self.hard_update_interval,
-                           critic_init_scale=self.critic_init_scale)
+                           critic_init_scale=self.critic_init_scale, lr_schedule=self.lr_schedule,
+                           total_updates=self.updates_in_run)
 
     def hyper(self) -> Hyper:
         import jax.numpy as jnp
@@ -301,9 +354,7 @@ class TrainConfig:
 
 
 def with_preset(preset: str, **overrides: Any) -> TrainConfig:
-    """A config with `preset`'s defaults, then `overrides` (None values are ignored: "not given")."""
+    """A config with `preset`'s defaults, then `overrides`."""
     if preset not in PRESET_DEFAULTS:
         raise ValueError(f"preset must be one of {sorted(PRESET_DEFAULTS)}; got {preset!r}")
-    values = dict(PRESET_DEFAULTS[preset], preset=preset)
-    values.update({k: v for k, v in overrides.items() if v is not None})
-    return TrainConfig(**values)
+    return TrainConfig(**dict(PRESET_DEFAULTS[preset], preset=preset, **overrides))

@@ -50,7 +50,7 @@ def _obs_row(obs: dict[str, jax.Array], prefix: str = "") -> dict[str, jax.Array
             prefix + "remaining": obs["remaining_steps"]}
 
 
-def _last_policy_step(policy_step: jax.Array) -> jax.Array:
+def last_policy_step(policy_step: jax.Array) -> jax.Array:
     """(T, B) bool "this step executed an action" -> (T, B) bool "and it was the episode's last such step"."""
     later = jnp.concatenate([policy_step[1:], jnp.zeros_like(policy_step[:1])])
     return policy_step & ~later
@@ -121,7 +121,7 @@ def training_episodes(env: GraspEnv, expert: Expert, act: ActFn, keys: jax.Array
     state = scripted_tail(env, state)
     success = state.info["success"]
     mask = rows.pop("policy_step")
-    terminal = _last_policy_step(mask)
+    terminal = last_policy_step(mask)
     rows.update(terminal=terminal.astype(jnp.float32), reward=(terminal & success[None]).astype(jnp.float32),
                 success=jnp.broadcast_to(success[None], terminal.shape))
     rows = jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), rows)
