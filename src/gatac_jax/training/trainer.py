@@ -70,10 +70,10 @@ def make_act(config: TrainConfig, actor_params: Any, deterministic: bool) -> epi
 def run_key(config: TrainConfig) -> TrainConfig:
     """`config` with the fields that do not change the compiled programs of this module (the iteration, the policy
     evaluation) set to fixed values: a cache key under which runs that differ only in length (unless the learning
-    rate's schedule depends on it), checkpoint schedule, seed (it
-    enters through the carry's key) or q, alpha, lam (traced, `TrainConfig.hyper`) share one `Trainer` or
-    `PolicyEvaluator`, and so one trace and one compile."""
-    # The cosine learning-rate schedule reaches 0 at `updates`, a constant of the compiled update.
+    rate's schedule depends on it), checkpoint schedule, seed (it enters through the carry's key) or q, alpha, lam
+    (traced, `TrainConfig.hyper`) share one `Trainer` or `PolicyEvaluator`, and so one trace and one compile."""
+    # The cosine schedule reaches 0 at the run's last update (`TrainConfig.updates_in_run`, from `updates`), a
+    # constant of the compiled update.
     updates = config.updates if config.lr_schedule == "cosine" else 1
     return dataclasses.replace(config, updates=updates, eval_episodes=1, checkpoint_every=1, seed=0, q=1.0,
                                alpha=0.0, lam=0.0)
