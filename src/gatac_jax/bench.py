@@ -54,7 +54,8 @@ def bench_env(batch: int, steps: int, camera_name: str = "none", seed: int = 0, 
     objects_name: "box" (one 5 x 5 x 10 cm box: one object slot) or "train" (the 500 procedural shapes, a
     different one per env: the training layout of 8 slots)."""
     from gatac_jax.config import EnvConfig
-    from gatac_jax.env.grasp import AutoReset, GraspEnv
+    from gatac_jax.env.autoreset import AutoReset
+    from gatac_jax.env.grasp import GraspEnv
     from gatac_jax.objects import library
     from gatac_jax.sim import object_spec
 

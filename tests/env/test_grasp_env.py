@@ -6,7 +6,9 @@ import numpy as np
 import pytest
 
 from gatac_jax.config import EnvConfig
-from gatac_jax.env.grasp import CLOSE, LIFT, POLICY, AutoReset, GraspEnv, scripted_tail
+from gatac_jax.env.autoreset import AutoReset
+from gatac_jax.env.grasp import CLOSE, LIFT, POLICY, GraspEnv
+from gatac_jax.env.rollout import scripted_tail
 from gatac_jax.sim import control, geometry, object_spec
 from gatac_jax.sim.camera import CameraConfig
 from gatac_jax.sim.scene import TABLE_TOP_Z

@@ -12,7 +12,8 @@ every `step` costs the same 0.15 s of physics. This is what keeps the batch effi
 close-and-lift inside one step would be paid by every env at every step, since `lax.cond` becomes a select.
 `info["policy_step"]` marks the steps whose action was executed (the transitions a learner stores).
 
-A finished episode is frozen (stepping it returns it unchanged); `AutoReset` starts a new one instead.
+A finished episode is frozen (stepping it returns it unchanged); `autoreset.AutoReset` starts a new one instead.
+Whole batched episodes run in `rollout.run`.
 """
 
 from __future__ import annotations
@@ -228,8 +229,8 @@ class GraspEnv:
         `close` (a scripted expert at its grasp) ends the policy phase after this action; `use_trigger` False
         ignores the point-cloud grasp trigger for this step (an expert decides when to close itself).
         `observe` (static) False skips the wrist camera and keeps the last observation, for steps known to be
-        scripted (no policy reads them, and the trigger acts only in the policy phase): `episodes.py` steps the
-        batch's close-and-lift tail so."""
+        scripted (no policy reads them, and the trigger acts only in the policy phase): `rollout.scripted_tail`
+        steps the batch's close-and-lift tail so."""
         cfg, idx = self.config, self.index
         data, info = state.data, state.info
         model = self.model(info["object_id"])
@@ -307,69 +308,3 @@ class GraspEnv:
         remaining = jnp.maximum(cfg.horizon - info["step"], 0).astype(jnp.float32)
         obs = {"points": points, "valid": valid, "empty": ~valid[0], "remaining_steps": remaining}
         return dict(info, cloud=cloud), obs
-
-
-def scripted_tail(env: GraspEnv, states: State) -> State:
-    """Steps a batch (leading axis B) through the close-and-lift steps that follow its first `horizon` steps.
-
-    After `horizon` steps of a batch that started together, no env is in its policy phase any more (each took at
-    most one policy action per step), so what is left is scripted: the actions are ignored and the camera is
-    skipped (`step(observe=False)`). The result equals stepping on with the camera, except for the observations,
-    which keep their last values.
-    """
-    step = jax.vmap(functools.partial(env.step, observe=False))
-    actions = jnp.zeros(states.done.shape + (6,))
-    states, _ = jax.lax.scan(lambda s, _: (step(s, actions), None), states, None,
-                             length=env.config.close_steps + env.config.lift_steps)
-    return states
-
-
-class AutoReset:
-    """Batched auto-reset: `reset(keys (B, 2))` and `step(states, actions (B, 6))` over a leading batch axis.
-
-    Finished episodes are replaced by fresh ones within the same `step`. The returned state keeps `done`, `reward`,
-    `metrics` and `info["success"]` / `info["fell"]` of the finished episode (so a learner sees the terminal
-    transition), while its `data`, `obs` and the rest of `info` already belong to the new episode. The new
-    episode's randomness comes from the key carried in `info`.
-
-    It works on the whole batch rather than under `vmap` so that the resets (IK sampling and a camera capture) are
-    computed only on steps where some episode ended: a batch-level `lax.cond` on `any(done)` stays a real branch,
-    whereas inside `vmap` every env would pay for a reset at every step.
-    """
-
-    def __init__(self, env: GraspEnv):
-        self.env = env
-        self.config = env.config
-        self._reset = jax.vmap(env.reset)
-        self._step = jax.vmap(env.step)
-
-    def reset(self, keys: jax.Array) -> State:
-        return self._reset(keys)
-
-    def step(self, state: State, action: jax.Array, close: jax.Array | None = None,
-             use_trigger: jax.Array | None = None) -> State:
-        """Steps the batch (actions (B, 6); optional close, use_trigger (B,) bool as in `GraspEnv.step`)."""
-        state = state.replace(done=jnp.zeros_like(state.done))
-        close = jnp.zeros(state.done.shape, bool) if close is None else close
-        use_trigger = jnp.ones(state.done.shape, bool) if use_trigger is None else use_trigger
-        stepped = self._step(state, action, close, use_trigger)
-        keys = jax.vmap(jax.random.split)(stepped.info["key"])  # (B, 2, 2)
-        carry_key, reset_key = keys[:, 0], keys[:, 1]
-
-        def with_resets(stepped):
-            fresh = self._reset(reset_key)
-            fresh_info = dict(fresh.info, success=stepped.info["success"], fell=stepped.info["fell"])
-            fresh = fresh.replace(info=fresh_info, reward=stepped.reward, done=stepped.done, metrics=stepped.metrics)
-
-            def pick(f, s):
-                mask = stepped.done.reshape(stepped.done.shape + (1,) * (s.ndim - 1))
-                return jnp.where(mask, f, s)
-
-            merged = jax.tree.map(pick, fresh, stepped)
-            key = jnp.where(stepped.done[:, None], fresh.info["key"], carry_key)
-            return merged.replace(info=dict(merged.info, key=key))
-
-        def without(stepped):
-            return stepped.replace(info=dict(stepped.info, key=carry_key))
-
-        return jax.lax.cond(jnp.any(stepped.done), with_resets, without, stepped)

@@ -55,10 +55,10 @@ def main(argv=None) -> int:
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     enable_compilation_cache()
     import jax
-    import jax.numpy as jnp
     import numpy as np
 
     from gatac_jax.config import EnvConfig
+    from gatac_jax.env import rollout
     from gatac_jax.env.grasp import GraspEnv
     from gatac_jax.expert.policy import Expert
     from gatac_jax.expert.rollout import DartConfig, expert_episodes
@@ -84,25 +84,18 @@ def main(argv=None) -> int:
                                                     use_trigger=args.trigger))
 
     k = len(lib.objects)
-    successes = np.zeros(k)
-    counts = np.zeros(k, int)
-    approach_steps = []  # policy-phase steps per counted episode (when the hand closed)
     t0 = time.perf_counter()
-    for start in range(0, episodes, args.num_envs):
-        ids = np.arange(start, start + args.num_envs) % k
-        n = min(args.num_envs, episodes - start)  # the last batch keeps its shape; extra envs are not counted
-        keys = jax.random.split(jax.random.fold_in(jax.random.PRNGKey(args.seed), start), args.num_envs)
-        out = run(keys, jnp.asarray(ids, jnp.int32))
-        success = np.asarray(out["success"])[:n]
-        np.add.at(successes, ids[:n], success)
-        np.add.at(counts, ids[:n], 1)
-        approach_steps.extend(np.asarray(out["steps"])[:n].tolist())
-        print(f"{start + n:>6}/{episodes} episodes  success so far {successes.sum() / counts.sum():.3f}  "
-              f"({time.perf_counter() - t0:.0f} s)", flush=True)
-    result = {"objects": {o.name: {"success": float(successes[i] / counts[i]), "episodes": int(counts[i])}
+
+    def progress(done: int, success: float) -> None:
+        print(f"{done:>6}/{episodes} episodes  success so far {success:.3f}  ({time.perf_counter() - t0:.0f} s)",
+              flush=True)
+
+    out = rollout.round_robin(run, k, episodes, args.num_envs, args.seed, progress)
+    rates, counts = out["success"], out["episodes"]
+    result = {"objects": {o.name: {"success": float(rates[i]), "episodes": int(counts[i])}
                           for i, o in enumerate(lib.objects) if counts[i]},
-              "overall": float(successes.sum() / counts.sum()),
-              "median_steps": float(np.median(approach_steps))}
+              "overall": float(out["overall"]),
+              "median_steps": float(np.median(out["steps"]))}
     worst = sorted(result["objects"].items(), key=lambda kv: kv[1]["success"])
     print(f"\n{'object':<34} {'success':>8} {'episodes':>9}")
     for name, row in (worst if k <= 20 else worst[:20]):

@@ -1,4 +1,5 @@
-"""Whole expert episodes in the batched environment (one compiled program), with optional DART noise.
+"""Whole expert episodes in the batched environment (one compiled program, `rollout.run`), with optional DART
+noise.
 
 DART (GA-DDPG's expert iterations): at policy steps `dart_steps`, with probability `dart_prob` per step, a random
 action (uniform within +-`dart_translation` m and +-`dart_rotation` rad) is executed instead of the expert's;
@@ -12,6 +13,7 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 
+from gatac_jax.env import rollout
 from gatac_jax.env.grasp import POLICY, GraspEnv
 from gatac_jax.expert.policy import Expert
 from gatac_jax.sim import control
@@ -50,30 +52,31 @@ def expert_episodes(env: GraspEnv, expert: Expert, keys: jax.Array, object_ids: 
     policy_step (B, T), at_grasp (B, T), goals (B, T, 7), actions (B, T, 6) executed, expert_actions (B, T, 6),
     hand_pos (B, T, 3), hand_rot (B, T, 3, 3) and object_pose (B, T, 7: xyz, wxyz) of the state the step
     started from,
-    where T = env.config.steps_per_episode and step t's goal and expert action are computed from the state
-    before it.
+    where T = env.config.horizon (the close and lift after it are scripted, `rollout.scripted_tail`) and step
+    t's goal and expert action are computed from the state before it.
     """
     batch = keys.shape[0]
     state = jax.vmap(env.reset)(keys, object_ids)
     grasp_ids = expert.ensure_grasps(state, jnp.full((batch,), -1, jnp.int32))
-    noise_keys = jax.random.split(jax.random.fold_in(keys[0], 7), env.config.steps_per_episode)
 
-    def body(carry, key):
-        state = carry
+    def decide(state, key) -> rollout.Decision:
         expert_action, goal, at_grasp = jax.vmap(expert.act)(state, grasp_ids)
         action, perturbed = jax.vmap(lambda k, s, a: dart_action(k, s, a, dart, dart_prob))(
             jax.random.split(key, batch), state.info["step"], expert_action)
-        next_state = jax.vmap(env.step)(state, action, at_grasp & ~perturbed,
-                                         jnp.full(batch, use_trigger))
-        hand_pos, hand_rot = jax.vmap(lambda d: control.hand_pose(d, env.index))(state.data)
-        out = {"perturbed": perturbed & next_state.info["policy_step"], "policy_step": next_state.info["policy_step"],
-               "hand_pos": hand_pos, "hand_rot": hand_rot, "object_pose": jax.vmap(
-                   lambda d: jnp.concatenate(env.object_pose(d)))(state.data),
-               "at_grasp": at_grasp & (state.info["phase"] == POLICY) & ~state.done,
-               "goals": goal, "actions": action, "expert_actions": expert_action}
-        return next_state, out
+        return rollout.Decision(action, at_grasp & ~perturbed, jnp.full(batch, use_trigger),
+                                {"goal": goal, "at_grasp": at_grasp, "expert_action": expert_action,
+                                 "perturbed": perturbed})
 
-    state, traj = jax.lax.scan(body, state, noise_keys)
+    def record(state, decision, next_state):
+        x = decision.extras
+        hand_pos, hand_rot = jax.vmap(lambda d: control.hand_pose(d, env.index))(state.data)
+        return {"perturbed": x["perturbed"] & next_state.info["policy_step"],
+                "policy_step": next_state.info["policy_step"], "hand_pos": hand_pos, "hand_rot": hand_rot,
+                "object_pose": jax.vmap(lambda d: jnp.concatenate(env.object_pose(d)))(state.data),
+                "at_grasp": x["at_grasp"] & (state.info["phase"] == POLICY) & ~state.done,
+                "goals": x["goal"], "actions": decision.action, "expert_actions": x["expert_action"]}
+
+    state, traj = rollout.run(env, state, rollout.step_keys(jax.random.fold_in(keys[0], 7), env.config), decide,
+                              record)
     traj = jax.tree.map(lambda x: jnp.swapaxes(x, 0, 1), traj)
-    return dict(traj, success=state.info["success"], fell=state.info["fell"], steps=state.info["step"],
-                reset_ok=state.info["reset_ok"])
+    return dict(traj, **rollout.outcome(state))

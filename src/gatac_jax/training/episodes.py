@@ -1,4 +1,5 @@
-"""Whole batched episodes for training and evaluation, each one `lax.scan` over env steps (traceable; jit them).
+"""Whole batched episodes for training and evaluation: what acts and what is kept, stepped by `rollout.run`
+(traceable; jit them).
 
 Training episodes follow GA-DDPG's schedule (`ga_ddpg.md` §4.3); per iteration the whole batch is either
 - an **expert iteration**: the expert acts throughout, with DART perturbations at steps 6-12 (rows flagged `dart`);
@@ -33,7 +34,8 @@ from collections.abc import Callable
 import jax
 import jax.numpy as jnp
 
-from gatac_jax.env.grasp import GraspEnv, State, scripted_tail
+from gatac_jax.env import rollout
+from gatac_jax.env.grasp import GraspEnv
 from gatac_jax.expert.policy import Expert
 from gatac_jax.expert.rollout import DartConfig, dart_action
 
@@ -65,7 +67,7 @@ def training_episodes(env: GraspEnv, expert: Expert, act: ActFn, keys: jax.Array
 
     Returns (rows, row_mask, stats): rows maps every `replay.transition_spec` field to (T * B, ...) arrays
     (T = env.config.horizon, time-major: only the first `horizon` steps can execute actions; the scripted tail
-    after them runs in `grasp.scripted_tail`), row_mask (T * B,) marks the real transitions (steps that executed
+    after them runs in `rollout.scripted_tail`), row_mask (T * B,) marks the real transitions (steps that executed
     an action), stats holds per-env success (B,), fell (B,), steps (B,) and the counts of rows.
     """
     cfg = env.config
@@ -76,17 +78,14 @@ def training_episodes(env: GraspEnv, expert: Expert, act: ActFn, keys: jax.Array
     grasp_ids = expert.ensure_grasps(state, jnp.full((batch,), -1, jnp.int32), preferred)
     init_steps = jax.vmap(lambda k: jax.random.randint(k, (), 0, expert_init_max + 1))(split[:, 1])
     init_steps = jnp.where(expert_iteration, cfg.steps_per_episode, init_steps)
-    # The first `horizon` keys of the full-length split: the draws of every step stay those of a whole-episode scan.
-    step_keys = jax.random.split(split[0, 2], cfg.steps_per_episode)[:cfg.horizon]
 
-    def body(state: State, key):
+    def decide(state, key) -> rollout.Decision:
         k_act, k_dart, k_dagger = jax.random.split(key, 3)
         expert_action, goal, at_grasp = jax.vmap(expert.act)(state, grasp_ids)
         # The policy's forward pass is skipped outright in expert iterations (a batch-level cond).
         policy_action = jax.lax.cond(expert_iteration, lambda: jnp.zeros((batch, 6)),
                                      lambda: act(state.obs, k_act))
-        step = state.info["step"]
-        expert_acts = step < init_steps
+        expert_acts = state.info["step"] < init_steps
         label_action, label_goal = expert_action, goal
         if replan_candidates:
             # The learner's steps are labelled toward the grasp the expert would choose from the visited state.
@@ -101,24 +100,30 @@ def training_episodes(env: GraspEnv, expert: Expert, act: ActFn, keys: jax.Array
             label_goal = jax.lax.cond(expert_iteration, lambda: label_goal,
                                       lambda: jax.vmap(expert.nearest_goal)(state))
         dart_executed, perturbed = jax.vmap(lambda k, s, a: dart_action(k, s, a, dart))(
-            jax.random.split(k_dart, batch), step, expert_action)
+            jax.random.split(k_dart, batch), state.info["step"], expert_action)
         perturbed = perturbed & expert_iteration
         action = jnp.where(expert_acts[:, None], jnp.where(perturbed[:, None], dart_executed, expert_action),
                            policy_action)
-        next_state = jax.vmap(env.step)(state, action, expert_acts & at_grasp & ~perturbed, ~expert_acts)
-        in_window = (step >= dagger_steps[0]) & (step < dagger_steps[1])
-        dagger = ~expert_acts & in_window & (jax.random.uniform(k_dagger, (batch,)) < dagger_prob)
-        if label_expert_init:
-            dagger = dagger | expert_acts
-        row = {**_obs_row(state.obs), **_obs_row(next_state.obs, "next_"), "action": action,
-               "expert_action": label_action, "goal": label_goal,
-               "object_id": state.info["object_id"], "object_pose": jax.vmap(env.object_in_hand)(state.data),
-               "expert": expert_iteration | dagger, "expert_episode": jnp.broadcast_to(expert_iteration, (batch,)),
-               "dart": perturbed & next_state.info["policy_step"], "policy_step": next_state.info["policy_step"]}
-        return next_state, row
+        labels = {"expert_action": label_action, "goal": label_goal, "perturbed": perturbed,
+                  "expert_acts": expert_acts, "k_dagger": k_dagger}
+        return rollout.Decision(action, expert_acts & at_grasp & ~perturbed, ~expert_acts, labels)
 
-    state, rows = jax.lax.scan(body, state, step_keys)
-    state = scripted_tail(env, state)
+    def record(state, decision, next_state) -> dict[str, jax.Array]:
+        labels = decision.extras
+        step = state.info["step"]
+        in_window = (step >= dagger_steps[0]) & (step < dagger_steps[1])
+        dagger = ~labels["expert_acts"] & in_window & (
+            jax.random.uniform(labels["k_dagger"], (batch,)) < dagger_prob)
+        if label_expert_init:
+            dagger = dagger | labels["expert_acts"]
+        return {**_obs_row(state.obs), **_obs_row(next_state.obs, "next_"), "action": decision.action,
+                "expert_action": labels["expert_action"], "goal": labels["goal"],
+                "object_id": state.info["object_id"], "object_pose": jax.vmap(env.object_in_hand)(state.data),
+                "expert": expert_iteration | dagger, "expert_episode": jnp.broadcast_to(expert_iteration, (batch,)),
+                "dart": labels["perturbed"] & next_state.info["policy_step"],
+                "policy_step": next_state.info["policy_step"]}
+
+    state, rows = rollout.run(env, state, rollout.step_keys(split[0, 2], cfg), decide, record)
     success = state.info["success"]
     mask = rows.pop("policy_step")
     terminal = last_policy_step(mask)
@@ -137,12 +142,6 @@ def policy_episodes(env: GraspEnv, act: ActFn, keys: jax.Array, object_ids: jax.
     Returns per env success (B,), fell (B,), steps (B,) policy steps taken and reset_ok (B,).
     """
     state = jax.vmap(env.reset)(keys, object_ids)
-    step_keys = jax.random.split(jax.random.fold_in(keys[0], 1), env.config.steps_per_episode)[:env.config.horizon]
-
-    def body(state: State, key):
-        return jax.vmap(env.step)(state, act(state.obs, key)), None
-
-    state, _ = jax.lax.scan(body, state, step_keys)
-    state = scripted_tail(env, state)
-    return {"success": state.info["success"], "fell": state.info["fell"], "steps": state.info["step"],
-            "reset_ok": state.info["reset_ok"]}
+    state, _ = rollout.run(env, state, rollout.step_keys(jax.random.fold_in(keys[0], 1), env.config),
+                           lambda s, key: rollout.policy_decision(act(s.obs, key)))
+    return rollout.outcome(state)

@@ -13,12 +13,14 @@ replay buffers, the PRNG key and the iteration count.
 from __future__ import annotations
 
 import dataclasses
+import functools
 from typing import Any
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from gatac_jax.env import rollout
 from gatac_jax.env.grasp import GraspEnv
 from gatac_jax.expert.policy import Expert, ExpertConfig
 from gatac_jax.learn import agent, losses, replay
@@ -116,19 +118,11 @@ class PolicyEvaluator:
         return [o.name for o in self.env.objects]
 
     def run(self, actor_params, episodes_per_object: int, seed: int) -> dict[str, np.ndarray]:
-        """Episodes round-robin over the objects. Returns success (K,) rate and episodes (K,) per object."""
-        k = self.env.num_objects
-        total = k * episodes_per_object
-        batch = self.config.num_envs
-        successes, counts = np.zeros(k), np.zeros(k, int)
-        for start in range(0, total, batch):
-            ids = np.arange(start, start + batch) % k
-            n = min(batch, total - start)  # the last batch keeps its shape; extra envs are not counted
-            keys = jax.random.split(jax.random.fold_in(jax.random.PRNGKey(seed), start), batch)
-            out = self._run(actor_params, keys, jnp.asarray(ids, jnp.int32))
-            np.add.at(successes, ids[:n], np.asarray(out["success"])[:n])
-            np.add.at(counts, ids[:n], 1)
-        return {"success": successes / np.maximum(counts, 1), "episodes": counts}
+        """Episodes round-robin over the objects (`rollout.round_robin`). Returns success (K,) rate and episodes
+        (K,) per object."""
+        out = rollout.round_robin(functools.partial(self._run, actor_params), self.env.num_objects,
+                                  self.env.num_objects * episodes_per_object, self.config.num_envs, seed)
+        return {"success": out["success"], "episodes": out["episodes"]}
 
 
 class Trainer:
