@@ -175,6 +175,12 @@ def test_a_diverged_simulation_ends_the_episode_as_a_failure(box):
     np.testing.assert_array_equal(np.asarray(out.data.qpos[0]), np.asarray(state.data.qpos[0]))
     assert np.isfinite(np.asarray(out.obs["points"])).all()
     assert not bool(out.done[1:].any())
+    # The diverging step executed its action; the frozen env's later steps execute none, so the episode loop
+    # (`rollout.run`) stores no further transition of it.
+    assert bool(out.info["policy_step"].all())
+    after = box.step(out, jnp.zeros((BATCH, 6)))
+    assert not bool(after.info["policy_step"][0]) and bool(after.info["policy_step"][1:].all())
+    np.testing.assert_array_equal(np.asarray(after.data.qpos[0]), np.asarray(out.data.qpos[0]))
 
 
 def test_vmapped_batch_equals_single_runs(box):

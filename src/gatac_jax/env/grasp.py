@@ -285,8 +285,11 @@ class GraspEnv:
             metrics={"success": success.astype(jnp.float32), "fell": fell.astype(jnp.float32)},
             info=new_info,
         )
-        # A finished episode stays as it ended.
-        return jax.tree.map(lambda old, new: jnp.where(state.done, old, new), state, new_state)
+        # A finished episode stays as it ended, except that it executed no action: an episode that ended in its
+        # policy phase (a fall, a diverged simulation) would otherwise keep policy_step True, and every later
+        # step of the batch's episode loop would count as one more transition of it.
+        frozen = jax.tree.map(lambda old, new: jnp.where(state.done, old, new), state, new_state)
+        return frozen.replace(info=dict(frozen.info, policy_step=in_policy & ~state.done))
 
     def _observe(self, model: mjx.Model, data: mjx.Data, info: dict[str, Any], key: jax.Array):
         """Casts the wrist camera, accumulates the target points and builds the observation.

@@ -117,4 +117,4 @@ def round_robin(run_batch: BatchRunner, num_objects: int, episodes: int, batch_s
         if on_batch is not None:
             on_batch(start + n, float(successes.sum() / counts.sum()))
     return {"success": successes / np.maximum(counts, 1), "episodes": counts,
-            "overall": successes.sum() / counts.sum(), "steps": np.asarray(steps)}
+            "overall": successes.sum() / max(counts.sum(), 1), "steps": np.asarray(steps)}

@@ -80,8 +80,8 @@ def main(argv=None) -> int:
         trigger["trigger_z_range"] = tuple(args.trigger_z)
     env = GraspEnv(lib.objects, EnvConfig(camera=camera, **trigger))
     expert = Expert(env, lib.grasp_poses, lib.grasp_valid)
-    run = jax.jit(lambda keys, ids: expert_episodes(env, expert, keys, ids, DartConfig(enabled=args.dart),
-                                                    use_trigger=args.trigger))
+    run_batch = jax.jit(lambda keys, ids: expert_episodes(env, expert, keys, ids, DartConfig(enabled=args.dart),
+                                                          use_trigger=args.trigger))
 
     k = len(lib.objects)
     t0 = time.perf_counter()
@@ -90,7 +90,7 @@ def main(argv=None) -> int:
         print(f"{done:>6}/{episodes} episodes  success so far {success:.3f}  ({time.perf_counter() - t0:.0f} s)",
               flush=True)
 
-    out = rollout.round_robin(run, k, episodes, args.num_envs, args.seed, progress)
+    out = rollout.round_robin(run_batch, k, episodes, args.num_envs, args.seed, progress)
     rates, counts = out["success"], out["episodes"]
     result = {"objects": {o.name: {"success": float(rates[i]), "episodes": int(counts[i])}
                           for i, o in enumerate(lib.objects) if counts[i]},

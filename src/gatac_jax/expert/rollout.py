@@ -48,12 +48,11 @@ def expert_episodes(env: GraspEnv, expert: Expert, keys: jax.Array, object_ids: 
     `dart_prob` optionally overrides `dart.prob` as a traced value. `use_trigger`: the env's point-cloud grasp
     trigger may also end the approach (as in the learner's episodes), not only the expert arriving at its grasp.
 
-    Returns per env: success (B,) bool, fell (B,), steps (B,) policy steps taken, perturbed (B, T) DART flags,
-    policy_step (B, T), at_grasp (B, T), goals (B, T, 7), actions (B, T, 6) executed, expert_actions (B, T, 6),
-    hand_pos (B, T, 3), hand_rot (B, T, 3, 3) and object_pose (B, T, 7: xyz, wxyz) of the state the step
-    started from,
-    where T = env.config.horizon (the close and lift after it are scripted, `rollout.scripted_tail`) and step
-    t's goal and expert action are computed from the state before it.
+    Returns per env: success (B,) bool, fell (B,), steps (B,) policy steps taken, reset_ok (B,); perturbed (B, T)
+    DART flags, policy_step (B, T), at_grasp (B, T), goals (B, T, 7), actions (B, T, 6) executed, expert_actions
+    (B, T, 6), hand_pos (B, T, 3), hand_rot (B, T, 3, 3) and object_pose (B, T, 7: xyz, wxyz) of the state the
+    step started from, where T = env.config.horizon (the close and lift after it are scripted,
+    `rollout.scripted_tail`) and step t's goal and expert action are computed from the state before it.
     """
     batch = keys.shape[0]
     state = jax.vmap(env.reset)(keys, object_ids)
@@ -68,13 +67,13 @@ def expert_episodes(env: GraspEnv, expert: Expert, keys: jax.Array, object_ids: 
                                  "perturbed": perturbed})
 
     def record(state, decision, next_state):
-        x = decision.extras
+        extras = decision.extras
         hand_pos, hand_rot = jax.vmap(lambda d: control.hand_pose(d, env.index))(state.data)
-        return {"perturbed": x["perturbed"] & next_state.info["policy_step"],
+        return {"perturbed": extras["perturbed"] & next_state.info["policy_step"],
                 "policy_step": next_state.info["policy_step"], "hand_pos": hand_pos, "hand_rot": hand_rot,
                 "object_pose": jax.vmap(lambda d: jnp.concatenate(env.object_pose(d)))(state.data),
-                "at_grasp": x["at_grasp"] & (state.info["phase"] == POLICY) & ~state.done,
-                "goals": x["goal"], "actions": decision.action, "expert_actions": x["expert_action"]}
+                "at_grasp": extras["at_grasp"] & (state.info["phase"] == POLICY) & ~state.done,
+                "goals": extras["goal"], "actions": decision.action, "expert_actions": extras["expert_action"]}
 
     state, traj = rollout.run(env, state, rollout.step_keys(jax.random.fold_in(keys[0], 7), env.config), decide,
                               record)

@@ -104,23 +104,23 @@ def training_episodes(env: GraspEnv, expert: Expert, act: ActFn, keys: jax.Array
         perturbed = perturbed & expert_iteration
         action = jnp.where(expert_acts[:, None], jnp.where(perturbed[:, None], dart_executed, expert_action),
                            policy_action)
-        labels = {"expert_action": label_action, "goal": label_goal, "perturbed": perturbed,
+        extras = {"expert_action": label_action, "goal": label_goal, "perturbed": perturbed,
                   "expert_acts": expert_acts, "k_dagger": k_dagger}
-        return rollout.Decision(action, expert_acts & at_grasp & ~perturbed, ~expert_acts, labels)
+        return rollout.Decision(action, expert_acts & at_grasp & ~perturbed, ~expert_acts, extras)
 
     def record(state, decision, next_state) -> dict[str, jax.Array]:
-        labels = decision.extras
+        extras = decision.extras
         step = state.info["step"]
         in_window = (step >= dagger_steps[0]) & (step < dagger_steps[1])
-        dagger = ~labels["expert_acts"] & in_window & (
-            jax.random.uniform(labels["k_dagger"], (batch,)) < dagger_prob)
+        dagger = ~extras["expert_acts"] & in_window & (
+            jax.random.uniform(extras["k_dagger"], (batch,)) < dagger_prob)
         if label_expert_init:
-            dagger = dagger | labels["expert_acts"]
+            dagger = dagger | extras["expert_acts"]
         return {**_obs_row(state.obs), **_obs_row(next_state.obs, "next_"), "action": decision.action,
-                "expert_action": labels["expert_action"], "goal": labels["goal"],
+                "expert_action": extras["expert_action"], "goal": extras["goal"],
                 "object_id": state.info["object_id"], "object_pose": jax.vmap(env.object_in_hand)(state.data),
                 "expert": expert_iteration | dagger, "expert_episode": jnp.broadcast_to(expert_iteration, (batch,)),
-                "dart": labels["perturbed"] & next_state.info["policy_step"],
+                "dart": extras["perturbed"] & next_state.info["policy_step"],
                 "policy_step": next_state.info["policy_step"]}
 
     state, rows = rollout.run(env, state, rollout.step_keys(split[0, 2], cfg), decide, record)
