@@ -20,6 +20,7 @@ nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv
 timeout -s INT "$seconds" python3 -m gatac_jax.train --no-progress --eval-every 2 --checkpoint-every 100000 \
   --out "$run" "${train_args[@]}" >> "$out/train_gpu.log" 2>&1
 cp "$run/metrics.csv" "$out/metrics_gpu.csv" 2>/dev/null
+cp "$run/timing.csv" "$out/timing_gpu.csv" 2>/dev/null
 [ "${BENCH_ENV:-1}" = 1 ] && timeout 150 python3 -m gatac_jax.bench env --batch 16384 --camera none --steps 10 --objects train \
   --json "$out/bench_env_gpu_train.json" > "$out/bench_env_train.log" 2>&1
 nvidia-smi --query-gpu=memory.used --format=csv

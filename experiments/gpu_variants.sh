@@ -22,6 +22,7 @@ mkdir -p "$out_dir"
 pack() {
   while read -r name args; do
     [ -n "$name" ] && cp "runs/screen/$name/metrics.csv" "$out/$name.metrics.csv" 2>/dev/null
+    [ -n "$name" ] && cp "runs/screen/$name/timing.csv" "$out/$name.timing.csv" 2>/dev/null
   done < "$variants"
   tar -czf "$out_dir/screen.tar.gz" -C "$out" .
 }

@@ -91,7 +91,7 @@ def no_real_work(monkeypatch):
         raise AssertionError("a bad input got through to real work")
 
     for module, name in ((trainer, "Trainer"), (evaluate, "evaluate_run"), (grasp, "GraspEnv"),
-                         (bench, "bench_env"), (bench, "bench_update")):
+                         (bench, "bench_env"), (bench, "bench_update"), (bench, "bench_faults")):
         monkeypatch.setattr(module, name, reached)
 
 

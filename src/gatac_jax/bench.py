@@ -2,6 +2,7 @@
 
   python -m gatac_jax.bench env --batch 16,64,256 [--steps N] [--json FILE]
   python -m gatac_jax.bench update --preset cpu|paper --batch 256 [--algo tac] [--steps N] [--json FILE]
+  python -m gatac_jax.bench faults --episodes 100000 --batch 4096 [--objects train] [--camera 56x56] [--json FILE]
 
 `env` measures, per batch size, the compile time of the jitted batched step, then physics steps/s and env
 actions/s (one action = IK + 0.15 s of physics) over `--steps` auto-resetting steps with random actions.
@@ -9,6 +10,9 @@ actions/s (one action = IK + 0.15 s of physics) over `--steps` auto-resetting st
 updates/s over `--steps` updates inside one `lax.scan`, and the FLOPs per update that XLA's cost analysis counts.
 It times GA-DDPG's network (`AgentConfig`'s defaults), not the training default's dense grasp head, whose loss
 needs grasp sets in the batch; a training run's metrics.csv times that one (time/updates_per_s).
+`faults` runs random-action episodes (`env/faults.py`: actions over the whole action range, a fraction of their
+components NaN or inf) through the training loop's episode function and counts diverged episodes, falls, and any
+non-finite value that reached an observation or a final physics state; it exits with 1 if one did.
 Results go to stdout as a table and, with --json, to a list of rows.
 """
 
@@ -104,6 +108,46 @@ def bench_env(batch: int, steps: int, camera_name: str = "none", seed: int = 0, 
     }
 
 
+def bench_faults(episodes: int, batch: int, camera_name: str = "none", objects_name: str = "train",
+                 bad_rate: float = 0.01, seed: int = 0) -> dict:
+    """Runs `episodes` random-action episodes in batches of `batch` (objects round-robin, one compiled program);
+    returns one JSON row of totals over the counted episodes (the last batch's extra envs are not counted)."""
+    import math
+
+    import numpy as np
+
+    from gatac_jax.config import EnvConfig
+    from gatac_jax.env.faults import fault_episodes
+    from gatac_jax.env.grasp import GraspEnv
+    from gatac_jax.objects import library
+    from gatac_jax.sim import object_spec
+
+    objs = object_spec.TEST_BOX if objects_name == "box" else library.object_set(objects_name)
+    env = GraspEnv(objs, EnvConfig(camera=parse_camera(camera_name)))
+    run = jax.jit(lambda keys, ids: fault_episodes(env, keys, ids, bad_rate))
+    fields = ("success", "fell", "diverged", "nonfinite_obs", "nonfinite_state")
+    totals = dict.fromkeys(fields, 0)
+    key = jax.random.PRNGKey(seed)
+    ids = lambda b: jnp.asarray((np.arange(batch) + b * batch) % env.num_objects, jnp.int32)  # noqa: E731
+    t0 = time.perf_counter()
+    compiled = run.lower(jax.random.split(key, batch), ids(0)).compile()
+    compile_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    for b in range(math.ceil(episodes / batch)):
+        n = min(batch, episodes - b * batch)
+        out = jax.device_get(compiled(jax.random.split(jax.random.fold_in(key, b), batch), ids(b)))
+        for f in fields:
+            totals[f] += int(np.sum(np.asarray(out[f])[:n]))
+        # A running total on stderr: a run cut short (a device call's time limit) still tells what it saw.
+        print(f"batch {b + 1}: {b * batch + n} episodes, " + ", ".join(f"{f} {totals[f]}" for f in fields),
+              file=sys.stderr, flush=True)
+    elapsed = time.perf_counter() - t0
+    return {"bench": "faults", "objects": objects_name, "camera": camera_name, "batch": batch,
+            "episodes": episodes, "bad_action_rate": bad_rate, **totals, "compile_s": round(compile_s, 2),
+            "seconds": round(elapsed, 2), "episodes_per_s": round(episodes / elapsed, 1),
+            "device": jax.devices()[0].device_kind, "jax": jax.__version__}
+
+
 def bench_update(preset: str, batch: int, algo: str, steps: int, num_points: int = 1024,
                  store_groups: bool | None = None) -> dict:
     """Times `steps` compiled updates at batch size `batch` on synthetic rows; returns one JSON row.
@@ -192,12 +236,40 @@ def main(argv: list[str] | None = None) -> int:
     up.add_argument("--store-groups", action=argparse.BooleanOptionalAction, default=None,
                     help="rows carry their stored grouping, as in training (default: cpu yes, paper no)")
     up.add_argument("--json", type=output_file, metavar="FILE", help="also write the rows as a JSON list to FILE")
+    fp = sub.add_parser("faults", help="random-action stress episodes: divergences and non-finite values")
+    fp.add_argument("--episodes", type=int, default=1000, help="episodes in all (default 1000)")
+    fp.add_argument("--batch", type=int, default=256, help="envs per compiled batch (default 256)")
+    fp.add_argument("--objects", choices=["box", "train", "ycb"], default="train",
+                    help="box, or a different object per env from train/ycb (default train)")
+    fp.add_argument("--camera", type=_parse_cameras, default=["56x56"],
+                    help="none or HxW (default 56x56, the training camera)")
+    fp.add_argument("--bad-action-rate", type=float, default=0.01,
+                    help="probability that an action component is NaN or inf (default 0.01)")
+    fp.add_argument("--json", type=output_file, metavar="FILE", help="also write the row as a JSON list to FILE")
     args = parser.parse_args(argv)
-    if args.steps < 1:
+    if getattr(args, "steps", 1) < 1:
         parser.error("--steps must be >= 1")
+    if args.what == "faults":
+        if args.episodes < 1 or args.batch < 1:
+            parser.error("--episodes and --batch must be >= 1")
+        if len(args.camera) != 1:
+            parser.error("faults takes one --camera")
+        if not 0.0 <= args.bad_action_rate <= 1.0:
+            parser.error(f"--bad-action-rate must be in [0, 1], got {args.bad_action_rate}")
 
     enable_compilation_cache()
     rows = []
+    if args.what == "faults":
+        row = bench_faults(args.episodes, args.batch, args.camera[0], args.objects, args.bad_action_rate)
+        print(f"{'objects':>8} {'camera':>7} {'episodes':>9} {'success':>8} {'fell':>6} {'diverged':>9} "
+              f"{'non-finite obs':>15} {'non-finite state':>17} {'episodes/s':>11}  device")
+        print(f"{row['objects']:>8} {row['camera']:>7} {row['episodes']:>9} {row['success']:>8} {row['fell']:>6} "
+              f"{row['diverged']:>9} {row['nonfinite_obs']:>15} {row['nonfinite_state']:>17} "
+              f"{row['episodes_per_s']:>11.1f}  {row['device']}", flush=True)
+        if args.json:
+            with open(args.json, "w") as f:
+                json.dump([row], f, indent=2)
+        return 1 if row["nonfinite_obs"] or row["nonfinite_state"] else 0
     if args.what == "update":
         print(f"{'preset':>6} {'algo':>5} {'batch':>6} {'groups':>7} {'compile s':>10} {'updates/s':>10} "
               f"{'ms/update':>10} {'GFLOP/update':>13}  device")

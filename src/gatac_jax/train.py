@@ -3,8 +3,9 @@
 Each iteration is one compiled program: an episode in each of --num-envs envs (an expert iteration with DART, or a
 policy iteration with expert-initialised starts and DAgger labels), the transitions into the expert / online
 buffers, then --updates-per-episode x --num-envs gradient updates. The host only logs (a progress bar,
-<out>/metrics.csv, TensorBoard events in <out>/tensorboard), evaluates the deterministic policy on the eval objects
-every --eval-every iterations, and saves orbax checkpoints (<out>/checkpoints) that --resume continues from.
+<out>/metrics.csv, the wall-clock columns in <out>/timing.csv, TensorBoard events in <out>/tensorboard),
+evaluates the deterministic policy on the eval objects every --eval-every iterations, and saves orbax checkpoints
+(<out>/checkpoints) that --resume continues from.
 With no arguments it runs the `cpu` preset, sized for ~30 minutes on 2 CPU cores. Evaluate a run with
 `python -m gatac_jax.evaluate --checkpoint <out>`.
 """
@@ -17,6 +18,7 @@ import functools
 import json
 import logging
 import math
+import os
 import signal
 import sys
 import time
@@ -153,7 +155,10 @@ def _train(args, config: TrainConfig, run_dir: Path, start_progress: dict) -> in
         _, start_progress, _, carry = checkpoint.restore_latest(run_dir, lambda _: template)
         start = int(carry.iteration)
     run_dir.mkdir(parents=True, exist_ok=True)
-    (run_dir / "config.json").write_text(json.dumps(config.to_dict(), indent=2) + "\n")
+    # Replaced whole (a kill -9 mid-write would otherwise leave half a file), as the CSVs are (`training/logs.py`).
+    tmp = run_dir / "config.json.tmp"
+    tmp.write_text(json.dumps(config.to_dict(), indent=2) + "\n")
+    os.replace(tmp, run_dir / "config.json")
     hyper = config.hyper()
     total = config.iterations
     log.info("gatac-jax train: %s on %s, %d objects, %d envs x %d steps per iteration, %d updates per iteration, "

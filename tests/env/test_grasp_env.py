@@ -7,6 +7,7 @@ import pytest
 
 from gatac_jax.config import EnvConfig
 from gatac_jax.env.autoreset import AutoReset
+from gatac_jax.env.faults import fault_episodes
 from gatac_jax.env.grasp import CLOSE, LIFT, POLICY, GraspEnv
 from gatac_jax.env.rollout import scripted_tail
 from gatac_jax.sim import control, geometry, object_spec
@@ -172,6 +173,7 @@ def test_a_diverged_simulation_ends_the_episode_as_a_failure(box):
         qvel=state.data.qvel.at[0, box.env.index.object_dof].set(jnp.nan)))
     out = box.step(broken, jnp.zeros((BATCH, 6)))
     assert bool(out.done[0]) and not bool(out.info["success"][0])
+    np.testing.assert_array_equal(np.asarray(out.info["diverged"]), [True] + [False] * (BATCH - 1))
     np.testing.assert_array_equal(np.asarray(out.data.qpos[0]), np.asarray(state.data.qpos[0]))
     assert np.isfinite(np.asarray(out.obs["points"])).all()
     assert not bool(out.done[1:].any())
@@ -215,18 +217,33 @@ def test_autoreset_starts_a_new_episode_and_reports_the_old_one(box):
     assert not bool(state.done.any()) and np.all(np.asarray(state.info["step"]) == 1)
 
 
-def test_no_nan_in_200_random_episodes(box):
-    finite, finished = True, 0
+def test_random_and_malformed_actions_reach_neither_the_physics_nor_the_observations(box):
+    """200 episodes of random actions over the whole action range, 5 % of their components NaN or inf
+    (`env/faults.py`, the R3 stress of `python -m gatac_jax.bench faults`). In 10 of them a NaN velocity is
+    injected at the reset: exactly those diverge, end as failures at their first step and are counted; no non-finite
+    value reaches an observation, nor the final physics state of any other episode."""
+    dof = box.env.index.object_dof
+
+    def inject(states, broken):
+        qvel = states.data.qvel.at[:, dof].set(jnp.where(broken, jnp.nan, states.data.qvel[:, dof]))
+        return states.replace(data=states.data.replace(qvel=qvel))
+
+    run = jax.jit(lambda keys, broken: fault_episodes(box.env, keys, jnp.zeros((BATCH,), jnp.int32), 0.05,
+                                                      start=lambda s: inject(s, broken)))
+    injected, diverged = [], []
     for round_ in range(200 // BATCH):
-        state = box.reset(box.keys(100 + round_))
-        actions = jax.random.uniform(jax.random.PRNGKey(round_), (CONFIG.steps_per_episode, BATCH, 6),
-                                     minval=-1.5, maxval=1.5) * jnp.array([0.06] * 3 + [np.pi / 6] * 3)
-        for a in actions:
-            state = box.step(state, a)
-        finite &= bool(jnp.isfinite(state.data.qpos).all() & jnp.isfinite(state.data.qvel).all())
-        finished += int(state.done.sum())
-    assert finite
-    assert finished == 200
+        broken = (np.arange(BATCH) == round_ % BATCH) & (round_ % 5 == 0)
+        out = jax.device_get(run(box.keys(100 + round_), jnp.asarray(broken)))
+        assert int(np.sum(out["nonfinite_obs"])) == 0
+        # An injected env's last finite state is its start, whose velocity the test made NaN: it ends at its first
+        # step. Every other env ends finite.
+        assert not np.any(out["nonfinite_state"] & ~broken)
+        assert np.all(out["steps"][broken] == 1)
+        assert not np.any(out["success"] & out["diverged"])
+        injected.append(broken)
+        diverged.append(out["diverged"])
+    np.testing.assert_array_equal(np.concatenate(diverged), np.concatenate(injected))
+    assert int(np.sum(injected)) == 10
 
 
 def test_non_multiple_control_period_is_rejected():

@@ -4,6 +4,8 @@ config; evaluate loads what train wrote. Every run here shares one compiled iter
 import csv
 import dataclasses
 import json
+import subprocess
+import sys
 
 import jax
 import jax.numpy as jnp
@@ -28,9 +30,9 @@ def rows(run_dir):
 
 
 def comparable(row):
-    """A metrics row without wall-clock and evaluation columns (a run also evaluates at its last iteration, so the
+    """A metrics row without its evaluation columns (a run also evaluates at its last iteration, so the
     interrupted run has one evaluation more, at the iteration where it stopped)."""
-    return {k: v for k, v in row.items() if not k.startswith(("time/", "eval/"))}
+    return {k: v for k, v in row.items() if not k.startswith("eval/")}
 
 
 @pytest.fixture(scope="module")
@@ -52,6 +54,8 @@ def test_a_run_writes_metrics_checkpoints_curve_and_events(runs):
     assert float(table[0]["expert_iteration"]) == 1.0  # the warm-up iteration is an expert one, without updates
     assert float(table[0]["updates_done"]) == 0 and float(table[-1]["updates_done"]) == UPDATES_LONG
     assert all(float(r["transitions"]) > 0 for r in table)
+    assert all(float(r["diverged"]) == 0 for r in table)  # counted per iteration (tests/env inject one)
+    assert not any(k.startswith("time/") for k in table[0])  # wall-clock columns go to timing.csv
     assert table[1]["eval/success"] != "" and table[0]["eval/success"] == ""  # --eval-every 2 (and at the end)
     assert checkpoint.latest_step(run) == 5
     assert (run / "learning_curve.png").stat().st_size > 1000
@@ -108,6 +112,31 @@ def test_resume_continues_exactly_like_an_uninterrupted_run(runs):
         assert resumed[i]["eval/success"] == straight[i]["eval/success"] != ""
     # Same seed twice gives the same metrics (the first three rows were written by separate runs).
     assert [comparable(r) for r in runs["short_rows"]] == [comparable(r) for r in straight[:3]]
+
+
+def test_a_second_process_with_the_same_seed_writes_the_same_metrics(runs, tmp_path):
+    """R1 (docs/reliability.md): the straight run again, in a process of its own. Its evaluations are off (their
+    program would cost this test another ~75 s of tracing; they use keys of their own and leave the training
+    untouched); every other cell of metrics.csv must be the same text. The wall-clock columns live in timing.csv.
+    `experiments/kill_resume.py` compares whole files, evaluations included, between separate processes."""
+    out = subprocess.run([sys.executable, "-m", "gatac_jax.train", *TINY, "--updates", str(UPDATES_LONG),
+                          "--eval-every", "0", "--out", str(tmp_path / "again")],
+                         capture_output=True, text=True, timeout=1200)
+    assert out.returncode == 0, out.stderr[-3000:]
+    header = lambda run: (run / "metrics.csv").read_text().splitlines()[0]  # noqa: E731
+    assert header(tmp_path / "again") == header(runs["straight"])
+    assert [comparable(r) for r in rows(tmp_path / "again")] == [comparable(r) for r in rows(runs["straight"])]
+    timing = (tmp_path / "again" / "timing.csv").read_text().splitlines()
+    assert timing[0].startswith("iteration,time/") and len(timing) == 1 + 5
+
+
+def test_another_seed_writes_other_metrics(runs, tmp_path):
+    assert train.main(TINY + ["--updates", str(UPDATES_SHORT), "--seed", "1", "--out", str(tmp_path / "s1")]) == 0
+    other = [comparable(r) for r in rows(tmp_path / "s1")]
+    same_seed = [comparable(r) for r in rows(runs["straight"])[:3]]
+    assert len(other) == len(same_seed) == 3
+    for a, b in zip(other[1:], same_seed[1:]):  # the losses, success and counts of each trained iteration differ
+        assert a["loss/bc"] != b["loss/bc"] and a["loss/critic_loss"] != b["loss/critic_loss"]
 
 
 def test_resume_refuses_a_changed_config_and_a_fresh_run_refuses_an_existing_folder(runs, capsys):

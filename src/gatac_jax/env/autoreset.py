@@ -13,9 +13,9 @@ class AutoReset:
     """Batched auto-reset: `reset(keys (B, 2))` and `step(states, actions (B, 6))` over a leading batch axis.
 
     Finished episodes are replaced by fresh ones within the same `step`. The returned state keeps `done`, `reward`,
-    `metrics` and `info["success"]` / `info["fell"]` of the finished episode (so a learner sees the terminal
-    transition), while its `data`, `obs` and the rest of `info` already belong to the new episode. The new
-    episode's randomness comes from the key carried in `info`.
+    `metrics` and `info["success"]` / `info["fell"]` / `info["diverged"]` of the finished episode (so a learner
+    sees the terminal transition), while its `data`, `obs` and the rest of `info` already belong to the new
+    episode. The new episode's randomness comes from the key carried in `info`.
 
     It works on the whole batch rather than under `vmap` so that the resets (IK sampling and a camera capture) are
     computed only on steps where some episode ended: a batch-level `lax.cond` on `any(done)` stays a real branch,
@@ -43,7 +43,7 @@ class AutoReset:
 
         def with_resets(stepped):
             fresh = self._reset(reset_key)
-            fresh_info = dict(fresh.info, success=stepped.info["success"], fell=stepped.info["fell"])
+            fresh_info = dict(fresh.info, **{k: stepped.info[k] for k in ("success", "fell", "diverged")})
             fresh = fresh.replace(info=fresh_info, reward=stepped.reward, done=stepped.done, metrics=stepped.metrics)
 
             def pick(f, s):

@@ -46,7 +46,8 @@ class State:
     metrics: dict of () float32 for logging. info: dict with
       object_id (index into the env's objects), step (policy actions taken), phase (POLICY / CLOSE / LIFT),
       scripted_count (close and lift steps taken), policy_step (bool: this step
-      executed the action), success (bool, set at the end of the lift), fell (bool), object_start (3,) m,
+      executed the action), success (bool, set at the end of the lift), fell (bool), diverged (bool: the
+      physics turned non-finite and the episode ended at its last finite state), object_start (3,) m,
       reset_ok (bool: the initial hand pose passed the reachability check), key (PRNG key), cloud (the
       world-frame accumulation buffer: points (C, 3), valid (C,)).
     obs: points (N, 3) target points in the hand frame (m), valid (N,), empty (), remaining_steps ().
@@ -147,6 +148,7 @@ class GraspEnv:
             "policy_step": jnp.zeros((), bool),
             "success": jnp.zeros((), bool),
             "fell": jnp.zeros((), bool),
+            "diverged": jnp.zeros((), bool),
             "object_start": obj_pos,
             "reset_ok": reset_ok,
             "key": key,
@@ -159,7 +161,7 @@ class GraspEnv:
             obs=obs,
             reward=zero,
             done=jnp.zeros((), bool),
-            metrics={"success": zero, "fell": zero},
+            metrics={"success": zero, "fell": zero, "diverged": zero},
             info=info,
         )
 
@@ -276,13 +278,14 @@ class GraspEnv:
         next_phase = jnp.where(policy_over, CLOSE, jnp.where(closed, LIFT, phase))
 
         new_info = dict(obs_info, phase=next_phase, scripted_count=scripted_count, policy_step=in_policy, success=success,
-                        fell=fell)
+                        fell=fell, diverged=unstable)
         new_state = State(
             data=new_data,
             obs=obs,
             reward=success.astype(jnp.float32),
             done=done,
-            metrics={"success": success.astype(jnp.float32), "fell": fell.astype(jnp.float32)},
+            metrics={"success": success.astype(jnp.float32), "fell": fell.astype(jnp.float32),
+                     "diverged": unstable.astype(jnp.float32)},
             info=new_info,
         )
         # A finished episode stays as it ended, except that it executed no action: an episode that ended in its

@@ -86,9 +86,10 @@ def run(env: GraspEnv, states: State, keys: jax.Array, decide: Controller,
 
 
 def outcome(states: State) -> dict[str, jax.Array]:
-    """Per env (B,): success, fell, steps (policy steps taken) and reset_ok of finished episodes."""
+    """Per env (B,): success, fell, diverged, steps (policy steps taken) and reset_ok of finished episodes."""
     info = states.info
-    return {"success": info["success"], "fell": info["fell"], "steps": info["step"], "reset_ok": info["reset_ok"]}
+    return {"success": info["success"], "fell": info["fell"], "diverged": info["diverged"], "steps": info["step"],
+            "reset_ok": info["reset_ok"]}
 
 
 # (keys (B, 2), object ids (B,) int32) -> outputs with "success" (B,) and "steps" (B,) among them.

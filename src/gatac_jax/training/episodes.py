@@ -68,7 +68,7 @@ def training_episodes(env: GraspEnv, expert: Expert, act: ActFn, keys: jax.Array
     Returns (rows, row_mask, stats): rows maps every `replay.transition_spec` field to (T * B, ...) arrays
     (T = env.config.horizon, time-major: only the first `horizon` steps can execute actions; the scripted tail
     after them runs in `rollout.scripted_tail`), row_mask (T * B,) marks the real transitions (steps that executed
-    an action), stats holds per-env success (B,), fell (B,), steps (B,) and the counts of rows.
+    an action), stats holds `rollout.outcome`'s per-env arrays (B,) and the counts of rows.
     """
     cfg = env.config
     batch = keys.shape[0]
@@ -130,8 +130,7 @@ def training_episodes(env: GraspEnv, expert: Expert, act: ActFn, keys: jax.Array
     rows.update(terminal=terminal.astype(jnp.float32), reward=(terminal & success[None]).astype(jnp.float32),
                 success=jnp.broadcast_to(success[None], terminal.shape))
     rows = jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), rows)
-    stats = {"success": success, "fell": state.info["fell"], "steps": state.info["step"],
-             "reset_ok": state.info["reset_ok"], "rows": jnp.sum(mask), "dart_rows": jnp.sum(rows["dart"]),
+    stats = {**rollout.outcome(state), "rows": jnp.sum(mask), "dart_rows": jnp.sum(rows["dart"]),
              "labelled_rows": jnp.sum(rows["expert"] & mask.reshape(-1))}
     return rows, mask.reshape(-1), stats
 
@@ -139,7 +138,7 @@ def training_episodes(env: GraspEnv, expert: Expert, act: ActFn, keys: jax.Array
 def policy_episodes(env: GraspEnv, act: ActFn, keys: jax.Array, object_ids: jax.Array) -> dict[str, jax.Array]:
     """Evaluation: the policy acts from the first step, the point-cloud trigger decides when to grasp.
 
-    Returns per env success (B,), fell (B,), steps (B,) policy steps taken and reset_ok (B,).
+    Returns `rollout.outcome`: per env success, fell, diverged, steps (policy steps taken) and reset_ok (B,).
     """
     state = jax.vmap(env.reset)(keys, object_ids)
     state, _ = rollout.run(env, state, rollout.step_keys(jax.random.fold_in(keys[0], 1), env.config),

@@ -1,54 +1,88 @@
-"""Run logs: a CSV of every iteration's metrics, TensorBoard events (tensorboardX) and the learning-curve PNG.
+"""Run logs: CSVs of every iteration's metrics, TensorBoard events (tensorboardX) and the learning-curve PNG.
 
-The CSV's columns are fixed by its first row; on `--resume`, rows after the checkpoint's iteration are dropped
-first, so a resumed run's CSV reads as if it had never stopped.
+`metrics.csv` holds what the run's seed and config determine (losses, success, counts, evaluations): two runs
+with the same seed and config write byte-identical files on the CPU (docs/reliability.md, R1). The wall-clock
+columns (`time/...`) go to `timing.csv` beside it. Each CSV's columns are fixed by its first row; on `--resume`,
+rows after the checkpoint's iteration are dropped first, so a resumed run's CSVs read as if it had never stopped.
 """
 
 from __future__ import annotations
 
 import csv
+import os
 from pathlib import Path
 from typing import Any
 
 EVAL_COLUMNS = ("eval/success", "eval/std")  # mean and std over the eval objects' success rates
+TIMING_PREFIX = "time/"  # metrics of this prefix are wall-clock measurements: timing.csv
+TIMING_EVAL_COLUMNS = ("time/eval_s",)  # written on evaluation rows only
 
 
-class MetricsLog:
-    def __init__(self, run_dir: Path, resume_after: int | None = None):
-        """resume_after: keep the CSV rows of iterations <= this (a resumed run); None starts a new CSV."""
-        from tensorboardX import SummaryWriter
+class _Table:
+    """One CSV of per-iteration rows, flushed after every row; with `resume_after`, the rows of iterations <= it
+    are kept."""
 
-        self.csv_path = run_dir / "metrics.csv"
-        rows: list[dict[str, str]] = []
-        if resume_after is not None and self.csv_path.exists():
-            with self.csv_path.open() as f:
-                rows = [r for r in csv.DictReader(f) if int(r["iteration"]) <= resume_after]
-        self._fields: list[str] | None = list(rows[0]) if rows else None
-        self._file = self.csv_path.open("w", newline="")
+    def __init__(self, path: Path, resume_after: int | None, always: tuple[str, ...] = ()):
+        self.path, self._always = path, always
         self._writer = None
-        if rows:
-            self._start_writer(self._fields)
-            self._writer.writerows(rows)
-        self.tb = SummaryWriter(str(run_dir / "tensorboard"), purge_step=resume_after)
+        rows: list[dict[str, str]] = []
+        if resume_after is not None and path.exists():
+            with path.open() as f:
+                rows = [r for r in csv.DictReader(f) if int(r["iteration"]) <= resume_after]
+        if not rows:
+            self._file = path.open("w", newline="")
+            return
+        # The kept rows go to a new file that replaces the old one only once it is complete: a run killed here
+        # (or before its first new row, which may come minutes later, after an evaluation's compile) keeps its
+        # history. Rewriting in place lost every row when a kill -9 landed in that window (docs/reliability.md, R2).
+        tmp = path.with_name(path.name + ".tmp")
+        with tmp.open("w", newline="") as f:
+            writer = csv.DictWriter(f, fieldnames=list(rows[0]))
+            writer.writeheader()
+            writer.writerows(rows)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+        self._file = path.open("a", newline="")
+        self._start_writer(list(rows[0]))
 
-    def _start_writer(self, fields):
+    def _start_writer(self, fields: list[str]) -> None:
         self._writer = csv.DictWriter(self._file, fieldnames=fields, extrasaction="ignore", restval="")
         if self._file.tell() == 0:
             self._writer.writeheader()
 
-    def write(self, iteration: int, metrics: dict[str, Any]) -> None:
-        row = {"iteration": iteration, **{k: float(v) for k, v in metrics.items()}}
-        if self._writer is None:  # evaluation columns exist from the first row on, empty between evaluations
-            self._fields = list(row) + [c for c in EVAL_COLUMNS if c not in row]
-            self._start_writer(self._fields)
+    def write(self, row: dict[str, Any]) -> None:
+        if self._writer is None:  # columns such as the evaluation's exist from the first row on, empty in between
+            self._start_writer(list(row) + [c for c in self._always if c not in row])
         self._writer.writerow(row)
         self._file.flush()
-        for name, value in row.items():
-            if name != "iteration":
-                self.tb.add_scalar(name, value, iteration)
 
     def close(self) -> None:
         self._file.close()
+
+
+class MetricsLog:
+    def __init__(self, run_dir: Path, resume_after: int | None = None):
+        """resume_after: keep the CSV rows of iterations <= this (a resumed run); None starts new CSVs."""
+        from tensorboardX import SummaryWriter
+
+        self.csv_path = run_dir / "metrics.csv"
+        self.timing_path = run_dir / "timing.csv"
+        self._metrics = _Table(self.csv_path, resume_after, EVAL_COLUMNS)
+        self._timing = _Table(self.timing_path, resume_after, TIMING_EVAL_COLUMNS)
+        self.tb = SummaryWriter(str(run_dir / "tensorboard"), purge_step=resume_after)
+
+    def write(self, iteration: int, metrics: dict[str, Any]) -> None:
+        row = {k: float(v) for k, v in metrics.items()}
+        self._metrics.write({"iteration": iteration,
+                             **{k: v for k, v in row.items() if not k.startswith(TIMING_PREFIX)}})
+        self._timing.write({"iteration": iteration, **{k: v for k, v in row.items() if k.startswith(TIMING_PREFIX)}})
+        for name, value in row.items():
+            self.tb.add_scalar(name, value, iteration)
+
+    def close(self) -> None:
+        self._metrics.close()
+        self._timing.close()
         self.tb.close()
 
 

@@ -197,6 +197,7 @@ class Trainer:
             "expert_iteration": expert_iteration.astype(jnp.float32),
             "success": jnp.mean(stats["success"].astype(jnp.float32)),
             "fell": jnp.mean(stats["fell"].astype(jnp.float32)),
+            "diverged": jnp.sum(stats["diverged"].astype(jnp.float32)),  # episodes, not a rate: rare events
             "episode_steps": jnp.mean(stats["steps"].astype(jnp.float32)),
             "transitions": stats["rows"].astype(jnp.float32),
             "dart_rows": stats["dart_rows"].astype(jnp.float32),
