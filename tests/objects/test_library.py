@@ -43,11 +43,18 @@ def test_training_shapes_share_one_slot_layout_with_valid_mass_properties():
     assert used.sum() == sum(len(o.parts) for o in objs)
 
 
-def test_mesh_objects_cannot_share_a_batch():
+def test_mesh_objects_share_a_batch_in_mesh_slots():
+    # Until issue 23, slot_layout refused this pair ("mesh parts ... cannot share a batch").
     mesh_obj = ycb.proxies()[0].__class__("m", (procedural.Part("mesh", vertices=tuple(
         map(tuple, trimesh.creation.box().vertices * 0.05))),), 0.1)
-    with pytest.raises(ValueError, match="mesh parts"):
-        object_table.slot_layout([mesh_obj, ycb.proxies()[0]])
+    proxy = ycb.proxies()[0]
+    layout = object_table.slot_layout([mesh_obj, proxy])
+    assert layout.count("mesh") == 1 and layout[-1] == "mesh"
+    table = object_table.build_table([mesh_obj, proxy])
+    assert table.mesh_vert.shape == (2, 1, 8, 3)  # the box's hull: 8 vertices, the unused slot's cube too
+    mesh_slot = layout.index("mesh")
+    np.testing.assert_array_equal(np.asarray(table.geom_rgba[:, mesh_slot, 3]), [1.0, 0.0])  # unused: invisible
+    np.testing.assert_allclose(np.ptp(np.asarray(table.mesh_vert[0, 0]), axis=0), [0.05] * 3, atol=1e-6)
 
 
 def test_ycb_proxies_have_published_dimensions_and_masses():

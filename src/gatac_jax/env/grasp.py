@@ -76,7 +76,8 @@ class GraspEnv:
         self.objects = (objects,) if isinstance(objects, ObjectSpec) else tuple(objects)
         if not self.objects:
             raise ValueError("GraspEnv needs at least one object")
-        self.mj_model, self.index = build_model(object_table.template_object(self.objects))
+        self.mj_model, index = build_model(object_table.template_object(self.objects))
+        self.index = object_table.mark_mesh_slots(self.mj_model, index, len(self.objects))
         self.mjx_model = put_model(self.mj_model)
         self.table = object_table.build_table(self.objects)
         timestep = float(self.mj_model.opt.timestep)

@@ -8,7 +8,8 @@ the direction's z component is 1, the ray parameter `mjx.ray` returns is the z-d
 Rays see geom group 0 only (robot links, fingers, table, object; the floor is group 1, so it costs nothing) and skip
 the hand body itself: the camera sits inside the palm capsule, which would otherwise blind it. Every other geom
 occludes for real, since a ray stops at the first geom it hits; a hit counts as a point only if that geom belongs
-to the target object (segmentation).
+to the target object (segmentation). The mesh slots of a shared model (`object_table.py`) are cast by
+`mesh_slots.cast` instead of `mjx.ray`, and the nearer of the two hits counts.
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 from mujoco import mjx
 
+from gatac_jax.sim import mesh_slots
 from gatac_jax.sim.scene import SceneIndex
 
 CAMERA_OFFSET = (0.036, 0.0, 0.036)  # m, in the hand frame
@@ -64,8 +66,14 @@ def capture(model: mjx.Model, data: mjx.Data, index: SceneIndex, config: CameraC
     origin = hand_pos + hand_rot @ origin_hand
 
     def cast(direction):
-        return mjx.ray(model, data, origin, hand_rot @ direction, geomgroup=VISIBLE_GROUPS,
-                       bodyexclude=index.hand_body)
+        vec = hand_rot @ direction
+        depth, geom = mjx.ray(model, data, origin, vec, geomgroup=VISIBLE_GROUPS, bodyexclude=index.hand_body)
+        if not index.mesh_slots:
+            return depth, geom
+        # Mesh slots are outside VISIBLE_GROUPS (mjx.ray would see their placeholder): the nearer hit wins.
+        slot_depth, slot_geom = mesh_slots.cast(model, data, index.mesh_slots, origin, vec)
+        slot_first = (slot_geom >= 0) & ((geom < 0) | (slot_depth < depth))
+        return jnp.where(slot_first, slot_depth, depth), jnp.where(slot_first, slot_geom, geom)
 
     depth, geom = jax.vmap(cast)(dirs)
     on_object = jnp.isin(geom, jnp.asarray(index.object_geoms))

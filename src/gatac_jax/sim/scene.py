@@ -67,6 +67,9 @@ class SceneIndex:
     camera: int
     arm_lower: tuple[float, ...]
     arm_upper: tuple[float, ...]
+    # Object geoms whose convex hull varies per env (the mesh slots of a shared model, `object_table.mark_mesh_slots`):
+    # the camera casts at them itself, since `mjx.ray` reads mesh vertices from static model data.
+    mesh_slots: tuple[int, ...] = ()
 
 
 def build_model(obj: ObjectSpec) -> tuple[mujoco.MjModel, SceneIndex]:
