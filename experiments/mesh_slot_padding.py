@@ -73,8 +73,7 @@ def mjx_quat_to_mat(q):
 
 def raw(collider):
     """The collision function inside MJX's `collider` wrapper (which needs a whole model and data)."""
-    return next(c.cell_contents for c in collider.__closure__
-                if callable(c.cell_contents) and c.cell_contents.__name__ == collider.__name__)
+    return next(c.cell_contents for c in collider.__closure__ if callable(c.cell_contents))
 
 
 def collide_all(hull: mesh_slots.Hull, pos, mat):
@@ -85,7 +84,9 @@ def collide_all(hull: mesh_slots.Hull, pos, mat):
                                                               "edge_face_normal")))
 
     def one(p, m):
-        box = mjx_mesh.box(GeomInfo(p, m, jnp.array([0.01, 0.01, 0.025])))
+        size = jnp.array([0.01, 0.01, 0.025])  # mesh.box scales a batch of boxes: give it a batch of one
+        box = mjx_mesh.box(GeomInfo(p[None], m[None], size[None]))
+        box = box.replace(pos=p, mat=m, size=size, vert=box.vert[0], face=box.face[0])
         out = {"box_mesh": raw(cc.convex_convex)(box, c)}
         out["capsule_mesh"] = raw(cc.capsule_convex)(GeomInfo(p, m, jnp.array([0.01, 0.02, 0.0])), c)
         d, x, f = raw(cc.sphere_convex)(GeomInfo(p, m, jnp.array([0.012, 0.0, 0.0])), c)
