@@ -12,6 +12,9 @@ import gc
 import os
 
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
+# Two CPU devices whatever the machine's cores, so that every test sees the same device layout (the env and update
+# batches are spread over them, `jax_setup.shard_batch`).
+os.environ.setdefault("GATAC_JAX_CPU_DEVICES", "2")
 
 import jax  # noqa: E402
 import pytest  # noqa: E402

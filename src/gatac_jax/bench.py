@@ -27,7 +27,7 @@ import jax
 import jax.numpy as jnp
 
 from gatac_jax.cli import ArgumentParser, output_file
-from gatac_jax.jax_setup import enable_compilation_cache
+from gatac_jax.jax_setup import batch_sharding, enable_compilation_cache, shard_batch
 from gatac_jax.learn.losses import ALGOS
 from gatac_jax.sim.camera import parse_camera
 
@@ -52,6 +52,12 @@ def _parse_cameras(text: str) -> list[str]:
     return cameras
 
 
+def _devices(batch: int) -> int:
+    """How many devices a batch of `batch` is spread over (`jax_setup.batch_sharding`)."""
+    sharding = batch_sharding(batch)
+    return 1 if sharding is None else sharding.mesh.size
+
+
 def bench_env(batch: int, steps: int, camera_name: str = "none", seed: int = 0, objects_name: str = "box") -> dict:
     """Times the auto-resetting batched env step at one batch size; returns one JSON row.
 
@@ -72,10 +78,10 @@ def bench_env(batch: int, steps: int, camera_name: str = "none", seed: int = 0, 
     def run(state, key):
         def body(s, k):
             a = jax.random.uniform(k, (batch, 6), minval=-1.0, maxval=1.0) * limits
-            s = env.step(s, a)
+            s = shard_batch(env.step(s, a), batch)  # spread over the devices, as training's episodes are
             return s, jnp.sum(s.done)
 
-        state, done = jax.lax.scan(body, state, jax.random.split(key, steps))
+        state, done = jax.lax.scan(body, shard_batch(state, batch), jax.random.split(key, steps))
         return state, jnp.sum(done)
 
     state = jax.jit(env.reset)(jax.random.split(jax.random.PRNGKey(seed), batch))
@@ -103,6 +109,7 @@ def bench_env(batch: int, steps: int, camera_name: str = "none", seed: int = 0, 
         "rays_per_s": round(actions_per_s * rays, 1),  # one capture per step (resets add theirs)
         "episodes_finished": int(resets),
         "camera": camera_name,
+        "devices": _devices(batch),
         "device": jax.devices()[0].device_kind,
         "jax": jax.__version__,
     }
@@ -188,7 +195,8 @@ def bench_update(preset: str, batch: int, algo: str, steps: int, num_points: int
 
     def one(state, buffers, key):
         k_sample, k_update = jax.random.split(key)
-        return agent.update(config, state, replay.sample_mixture(*buffers, k_sample, batch), k_update, hyper)
+        rows = shard_batch(replay.sample_mixture(*buffers, k_sample, batch), batch)  # data-parallel, as in training
+        return agent.update(config, state, rows, k_update, hyper)
 
     @jax.jit
     def run(state, buffers, key):
@@ -211,6 +219,7 @@ def bench_update(preset: str, batch: int, algo: str, steps: int, num_points: int
         "steps": steps, "store_groups": store_groups, "compile_s": round(compile_s, 2),
         "seconds_per_update": round(elapsed / steps, 5), "updates_per_s": round(steps / elapsed, 2),
         "gflops_per_update": round(float(flops.get("flops", 0)) / 1e9, 3),
+        "devices": _devices(batch),
         "device": jax.devices()[0].device_kind, "jax": jax.__version__,
     }
 
@@ -272,26 +281,27 @@ def main(argv: list[str] | None = None) -> int:
         return 1 if row["nonfinite_obs"] or row["nonfinite_state"] else 0
     if args.what == "update":
         print(f"{'preset':>6} {'algo':>5} {'batch':>6} {'groups':>7} {'compile s':>10} {'updates/s':>10} "
-              f"{'ms/update':>10} {'GFLOP/update':>13}  device")
+              f"{'ms/update':>10} {'GFLOP/update':>13} {'devices':>8}  device")
         for batch in args.batch:
             row = bench_update(args.preset, batch, args.algo, args.steps, store_groups=args.store_groups)
             rows.append(row)
             grouping = "stored" if row["store_groups"] else "update"
             print(f"{row['preset']:>6} {row['algo']:>5} {batch:>6} {grouping:>7} {row['compile_s']:>10.1f} "
                   f"{row['updates_per_s']:>10.2f} {1000 * row['seconds_per_update']:>10.1f} "
-                  f"{row['gflops_per_update']:>13.2f}  {row['device']}", flush=True)
+                  f"{row['gflops_per_update']:>13.2f} {row['devices']:>8}  {row['device']}", flush=True)
         if args.json:
             with open(args.json, "w") as f:
                 json.dump(rows, f, indent=2)
         return 0
     print(f"{'camera':>8} {'batch':>7} {'compile s':>10} {'actions/s':>12} {'physics steps/s':>16} "
-          f"{'rays/s':>12}  device")
+          f"{'rays/s':>12} {'devices':>8}  device")
     for cam in args.camera:
         for batch in args.batch:
             row = bench_env(batch, args.steps, cam, objects_name=args.objects)
             rows.append(row)
             print(f"{cam:>8} {row['batch']:>7} {row['compile_s']:>10.1f} {row['actions_per_s']:>12.1f} "
-                  f"{row['physics_steps_per_s']:>16.0f} {row['rays_per_s']:>12.0f}  {row['device']}", flush=True)
+                  f"{row['physics_steps_per_s']:>16.0f} {row['rays_per_s']:>12.0f} {row['devices']:>8}  "
+                  f"{row['device']}", flush=True)
     if args.json:
         with open(args.json, "w") as f:
             json.dump(rows, f, indent=2)

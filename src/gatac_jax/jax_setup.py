@@ -2,18 +2,24 @@
 
 The persistent compilation cache matters here: the environment step compiles in tens of seconds on a CPU, and every
 new process (a test run, a benchmark, a training resume) would otherwise pay that again.
+
+On a CPU, JAX is given one device per core (`use_every_cpu_core`, at import) and batches of envs or of replay rows
+are spread over the devices (`shard_batch`). XLA's CPU backend runs the env step's fused loops on one thread, so a
+single device kept ~1.4 of 2 cores busy and a batch spread over two kept ~1.9 (docs/benchmarks.md).
 """
 
 from __future__ import annotations
 
 import contextlib
 import io
+import math
 import os
 import re
 import sys
 from pathlib import Path
 
 import jax
+from jax.sharding import NamedSharding, PartitionSpec
 
 # mujoco-mjx's optional warp backend (mujoco/mjx/warp/__init__.py) prints these lines to stdout, with print rather
 # than a logger, whenever it is imported without the warp package; this project never uses that backend.
@@ -33,6 +39,52 @@ def import_mjx_quietly() -> None:
     finally:
         sys.stdout.write("".join(line for line in captured.getvalue().splitlines(keepends=True)
                                  if not _WARP_NOISE.match(line)))
+
+
+# `$GATAC_JAX_CPU_DEVICES` overrides the count (1: one device, as JAX's default).
+CPU_DEVICES_VARIABLE = "GATAC_JAX_CPU_DEVICES"
+
+
+def use_every_cpu_core() -> None:
+    """Gives JAX's CPU backend one device per usable core (or `$GATAC_JAX_CPU_DEVICES`), so that `shard_batch` can
+    run a batch's halves side by side. Must run before JAX initialises a backend: it does nothing once one is up,
+    nor where the count was set otherwise (`jax_num_cpu_devices`, XLA's `xla_force_host_platform_device_count`)."""
+    if jax.config.jax_num_cpu_devices != -1 or "xla_force_host_platform_device_count" in os.environ.get(
+            "XLA_FLAGS", ""):
+        return
+    count = os.environ.get(CPU_DEVICES_VARIABLE)
+    count = int(count) if count else len(os.sched_getaffinity(0))
+    with contextlib.suppress(RuntimeError):  # a backend is already up: keep its devices
+        jax.config.update("jax_num_cpu_devices", max(1, count))
+
+
+use_every_cpu_core()
+
+
+def batch_sharding(batch: int) -> NamedSharding | None:
+    """How a leading batch axis of `batch` entries is spread: over the largest number of the default backend's
+    devices that divides it; None where that is one device (nothing to spread)."""
+    devices = jax.devices()
+    count = math.gcd(batch, len(devices))
+    if count == 1:
+        return None
+    mesh = jax.sharding.Mesh(devices[:count], ("batch",), axis_types=(jax.sharding.AxisType.Auto,))
+    return NamedSharding(mesh, PartitionSpec("batch"))
+
+
+def shard_batch(tree, batch: int | None = None):
+    """Inside jit: asks XLA to split every array leaf of `tree` whose leading axis is the batch (`batch` entries,
+    by default the first leaf's leading size) over the devices (`batch_sharding`); the other leaves are left as
+    they are. Values are unchanged, only where they are computed; with one device it returns `tree` as is."""
+    leaves = [x for x in jax.tree.leaves(tree) if getattr(x, "ndim", 0)]
+    if not leaves:
+        return tree
+    batch = leaves[0].shape[0] if batch is None else batch
+    sharding = batch_sharding(batch)
+    if sharding is None:
+        return tree
+    return jax.tree.map(lambda x: jax.lax.with_sharding_constraint(x, sharding)
+                        if getattr(x, "ndim", 0) and x.shape[0] == batch else x, tree)
 
 
 def cache_root() -> Path:

@@ -20,6 +20,7 @@ import numpy as np
 
 from gatac_jax.config import EnvConfig
 from gatac_jax.env.grasp import GraspEnv, State
+from gatac_jax.jax_setup import shard_batch
 
 
 class Decision(NamedTuple):
@@ -76,12 +77,16 @@ def run(env: GraspEnv, states: State, keys: jax.Array, decide: Controller,
     if keys.shape[0] != env.config.horizon:
         raise ValueError(f"{keys.shape[0]} step keys for a horizon of {env.config.horizon}")
 
+    batch = states.done.shape[0]
+
     def body(state: State, key: jax.Array):
         decision = decide(state, key)
         next_state = jax.vmap(env.step)(state, decision.action, decision.close, decision.use_trigger)
+        # The envs are independent: each device steps its share of the batch (`shard_batch`).
+        next_state = shard_batch(next_state, batch)
         return next_state, None if record is None else record(state, decision, next_state)
 
-    states, records = jax.lax.scan(body, states, keys)
+    states, records = jax.lax.scan(body, shard_batch(states, batch), keys)
     return scripted_tail(env, states), records
 
 

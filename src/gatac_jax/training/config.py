@@ -160,7 +160,7 @@ class TrainConfig:
     eval_objects: str = option("ycb", "objects of the periodic evaluation")
     num_envs: int = option(32, "envs per rollout iteration (one episode each)")
     batch_size: int = option(128, "transitions per update: half expert buffer, half online buffer")
-    updates: int = option(6_500, "gradient updates in all (the run's length)")
+    updates: int = option(7_500, "gradient updates in all (the run's length)")
     # GA-DDPG: 20 updates per iteration of 7 one-episode workers, the paper preset's; the cpu preset's 1.5x that.
     updates_per_episode: float = option(30 / 7, "gradient updates per collected episode (GA-DDPG's: 20 per 7)")
     replay_capacity: int = option(30_000, "transitions per buffer (expert and online)")
@@ -212,7 +212,7 @@ class TrainConfig:
                                             metavar=("MIN", "MAX"))
     # Each evaluation of the cpu run takes ~35 s of its ~30 minutes on 2 cores, so the default evaluates at
     # iteration 25 and at the end.
-    eval_every: int = option(25, "iterations between evaluations, 0 for none (a run also evaluates at its end)")
+    eval_every: int = option(28, "iterations between evaluations, 0 for none (a run also evaluates at its end)")
     eval_episodes: int = option(36, "episodes per evaluation, spread over the eval objects")
     checkpoint_every: int = option(10, "iterations between checkpoints; one is also written at the end")
 

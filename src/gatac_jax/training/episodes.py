@@ -38,6 +38,7 @@ from gatac_jax.env import rollout
 from gatac_jax.env.grasp import GraspEnv
 from gatac_jax.expert.policy import Expert
 from gatac_jax.expert.rollout import DartConfig, dart_action
+from gatac_jax.jax_setup import shard_batch
 
 # (obs dict with points (B, N, 3), valid (B, N), remaining_steps (B,); key) -> actions (B, 6) in env units.
 ActFn = Callable[[dict[str, jax.Array], jax.Array], jax.Array]
@@ -72,6 +73,7 @@ def training_episodes(env: GraspEnv, expert: Expert, act: ActFn, keys: jax.Array
     """
     cfg = env.config
     batch = keys.shape[0]
+    keys, object_ids = shard_batch((keys, object_ids), batch)  # the resets too are spread over the devices
     split = jax.vmap(lambda k: jax.random.split(k, 3))(keys)  # (B, 3, 2): reset, expert-init length, steps
     state = jax.vmap(env.reset)(split[:, 0], object_ids)
     preferred = predict_goal(state.obs) if predict_goal is not None and expert.config.follow_margin > 0 else None
@@ -140,6 +142,7 @@ def policy_episodes(env: GraspEnv, act: ActFn, keys: jax.Array, object_ids: jax.
 
     Returns `rollout.outcome`: per env success, fell, diverged, steps (policy steps taken) and reset_ok (B,).
     """
+    keys, object_ids = shard_batch((keys, object_ids))
     state = jax.vmap(env.reset)(keys, object_ids)
     state, _ = rollout.run(env, state, rollout.step_keys(jax.random.fold_in(keys[0], 1), env.config),
                            lambda s, key: rollout.policy_decision(act(s.obs, key)))

@@ -23,6 +23,7 @@ import numpy as np
 from gatac_jax.env import rollout
 from gatac_jax.env.grasp import GraspEnv
 from gatac_jax.expert.policy import Expert, ExpertConfig
+from gatac_jax.jax_setup import shard_batch
 from gatac_jax.learn import agent, losses, replay
 from gatac_jax.learn.losses import Hyper
 from gatac_jax.learn.networks import ACTION_SCALE
@@ -169,6 +170,8 @@ class Trainer:
         # ends diverged episodes (`GraspEnv.step`), this keeps any other source out of the buffers too.
         mask = mask & finite_rows(rows)
         if cfg.store_groups:  # grouped once here instead of in every update that samples the row
+            # (each device groups its share of the rows: sampling the centres is a long sequential loop per cloud)
+            rows = shard_batch(rows)
             rows = dict(rows, **agent.grouping_rows(self.agent_config, rows))
 
         expert_buffer, online_buffer = jax.lax.cond(
@@ -179,7 +182,9 @@ class Trainer:
         def learn(train_state):
             def one(train_state, key):
                 k_sample, k_update = jax.random.split(key)
-                batch = replay.sample_mixture(expert_buffer, online_buffer, k_sample, cfg.batch_size)
+                # Data-parallel over the devices: each computes its rows' gradients, XLA sums them.
+                batch = shard_batch(replay.sample_mixture(expert_buffer, online_buffer, k_sample, cfg.batch_size),
+                                    cfg.batch_size)
                 if self.agent_config.loss.needs_goal_sets:
                     batch = losses.with_goal_sets(batch, self.grasp_points, self.grasp_valid)
                 return agent.update(self.agent_config, train_state, batch, k_update, hyper)

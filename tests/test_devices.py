@@ -1,0 +1,69 @@
+"""A batch spread over several CPU devices (`jax_setup.shard_batch`) computes what one device computes: the env
+episodes exactly, a data-parallel update to float32 rounding. The suite runs with 2 CPU devices (conftest.py)."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from learn.synthetic import NUM_POINTS, synthetic_batch
+
+from gatac_jax import jax_setup
+from gatac_jax.config import EnvConfig
+from gatac_jax.env.grasp import GraspEnv
+from gatac_jax.learn import agent
+from gatac_jax.learn.losses import Hyper
+from gatac_jax.sim import object_spec
+from gatac_jax.sim.camera import CameraConfig
+from gatac_jax.training import episodes
+
+
+def test_the_suite_has_two_cpu_devices_and_a_batch_is_spread_over_them():
+    assert len(jax.devices()) == 2
+    assert jax_setup.batch_sharding(6).mesh.size == 2
+    assert jax_setup.batch_sharding(5) is None  # no divisor: one device
+    spread = jax.jit(lambda x: jax_setup.shard_batch(x * 2.0))(jnp.arange(8.0))
+    assert len(spread.sharding.device_set) == 2
+    np.testing.assert_array_equal(np.asarray(spread), np.arange(8.0) * 2)
+
+
+def _episodes():
+    env = GraspEnv(object_spec.TEST_BOX, EnvConfig(horizon=5, camera=CameraConfig(8, 8)))
+
+    def act(obs, key):
+        # Depends on the observation and on a batch-wide draw, as the learner's sampled actions do.
+        centre = jnp.sum(obs["points"] * obs["valid"][..., None], axis=1) / jnp.maximum(
+            jnp.sum(obs["valid"], axis=1, keepdims=True), 1)
+        noise = jax.random.uniform(key, centre.shape, minval=-0.01, maxval=0.01)
+        return jnp.concatenate([jnp.clip(centre, -0.05, 0.05) + noise, jnp.zeros_like(centre)], axis=1)
+
+    run = jax.jit(lambda keys, ids: episodes.policy_episodes(env, act, keys, ids))
+    return run(jax.random.split(jax.random.PRNGKey(3), 4), jnp.zeros(4, jnp.int32))
+
+
+def test_env_episodes_spread_over_devices_equal_those_of_one_device(monkeypatch):
+    spread = jax.device_get(_episodes())
+    monkeypatch.setattr(jax_setup, "batch_sharding", lambda batch: None)
+    single = jax.device_get(_episodes())
+    assert spread.keys() == single.keys()
+    for name in spread:
+        np.testing.assert_array_equal(spread[name], single[name], err_msg=name)
+    assert np.all(spread["steps"] > 0)
+
+
+def _update(batch):
+    config = agent.AgentConfig(preset="cpu")
+    state = agent.init(jax.random.PRNGKey(0), config, NUM_POINTS)
+    hyper = Hyper(jnp.float32(1.5), jnp.float32(0.01), jnp.float32(0.9))
+    run = jax.jit(lambda s, b, k: agent.update(config, s, jax_setup.shard_batch(b), k, hyper))
+    new_state, metrics = run(state, batch, jax.random.PRNGKey(1))
+    return jax.device_get((new_state.actor_params, metrics))
+
+
+def test_a_data_parallel_update_matches_one_device_to_float32_rounding(monkeypatch):
+    batch = synthetic_batch(jax.random.PRNGKey(0))
+    (actor_spread, metrics_spread) = _update(batch)
+    monkeypatch.setattr(jax_setup, "batch_sharding", lambda b: None)
+    (actor_single, metrics_single) = _update(batch)
+    for name in metrics_single:  # the gradient sums differ only in their order of addition
+        np.testing.assert_allclose(metrics_spread[name], metrics_single[name], rtol=1e-4, atol=1e-6, err_msg=name)
+    moved = jax.tree.map(lambda a, b: float(np.max(np.abs(a - b))), actor_spread, actor_single)
+    assert max(jax.tree.leaves(moved)) < 1e-5
