@@ -1,6 +1,10 @@
 """A batch spread over several CPU devices (`jax_setup.shard_batch`) computes what one device computes: the env
 episodes exactly, a data-parallel update to float32 rounding. The suite runs with 2 CPU devices (conftest.py)."""
 
+import os
+import subprocess
+import sys
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -67,3 +71,17 @@ def test_a_data_parallel_update_matches_one_device_to_float32_rounding(monkeypat
         np.testing.assert_allclose(metrics_spread[name], metrics_single[name], rtol=1e-4, atol=1e-6, err_msg=name)
     moved = jax.tree.map(lambda a, b: float(np.max(np.abs(a - b))), actor_spread, actor_single)
     assert max(jax.tree.leaves(moved)) < 1e-5
+
+
+def _device_count_in_a_new_process(value: str) -> subprocess.CompletedProcess:
+    env = dict(os.environ, GATAC_JAX_CPU_DEVICES=value, JAX_PLATFORMS="cpu")
+    code = "import jax; from gatac_jax import jax_setup; print(jax.device_count())"
+    return subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
+
+
+def test_the_cpu_device_count_comes_from_the_environment_or_is_refused_in_one_line():
+    assert _device_count_in_a_new_process("3").stdout.strip() == "3"
+    bad = _device_count_in_a_new_process("two")
+    assert bad.returncode == 2
+    assert bad.stderr.strip().splitlines() == ["error: $GATAC_JAX_CPU_DEVICES must be a positive integer, got 'two'"]
+    assert _device_count_in_a_new_process("0").returncode == 2

@@ -43,19 +43,29 @@ def import_mjx_quietly() -> None:
 
 # `$GATAC_JAX_CPU_DEVICES` overrides the count (1: one device, as JAX's default).
 CPU_DEVICES_VARIABLE = "GATAC_JAX_CPU_DEVICES"
+# At most this many by default: every device keeps its own copy of what is not spread, the replay buffers among
+# them (~1 GB for the cpu preset), so a many-core machine would otherwise hold dozens of copies.
+MAX_DEFAULT_CPU_DEVICES = 4
 
 
 def use_every_cpu_core() -> None:
-    """Gives JAX's CPU backend one device per usable core (or `$GATAC_JAX_CPU_DEVICES`), so that `shard_batch` can
-    run a batch's halves side by side. Must run before JAX initialises a backend: it does nothing once one is up,
-    nor where the count was set otherwise (`jax_num_cpu_devices`, XLA's `xla_force_host_platform_device_count`)."""
+    """Gives JAX's CPU backend one device per usable core, at most `MAX_DEFAULT_CPU_DEVICES` (or
+    `$GATAC_JAX_CPU_DEVICES`), so that `shard_batch` can run a batch's shares side by side. Must run before JAX
+    initialises a backend: it does nothing once one is up, nor where the count was set otherwise
+    (`jax_num_cpu_devices`, XLA's `xla_force_host_platform_device_count`)."""
     if jax.config.jax_num_cpu_devices != -1 or "xla_force_host_platform_device_count" in os.environ.get(
             "XLA_FLAGS", ""):
         return
-    count = os.environ.get(CPU_DEVICES_VARIABLE)
-    count = int(count) if count else len(os.sched_getaffinity(0))
+    text = os.environ.get(CPU_DEVICES_VARIABLE, "")
+    if not text:
+        count = min(len(os.sched_getaffinity(0)), MAX_DEFAULT_CPU_DEVICES)
+    elif text.isdigit() and int(text) >= 1:
+        count = int(text)
+    else:  # read at import, before any command line is parsed: the CLIs' one-line error, by hand
+        print(f"error: ${CPU_DEVICES_VARIABLE} must be a positive integer, got {text!r}", file=sys.stderr)
+        raise SystemExit(2)
     with contextlib.suppress(RuntimeError):  # a backend is already up: keep its devices
-        jax.config.update("jax_num_cpu_devices", max(1, count))
+        jax.config.update("jax_num_cpu_devices", count)
 
 
 use_every_cpu_core()

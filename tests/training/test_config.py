@@ -16,7 +16,7 @@ def test_presets_and_derived_counts():
     assert (cpu.num_envs, cpu.camera, cpu.preset) == (32, "56x56", "cpu")
     assert (paper.num_envs, paper.camera, paper.batch_size, paper.preset) == (7, "112x112", 256, "paper")
     assert paper.updates_per_iteration == 20  # GA-DDPG: 20 updates per 7 episodes
-    assert (cpu.updates, cpu.updates_per_iteration, cpu.iterations) == (6500, 137, 49)  # 1.5x GA-DDPG's ratio
+    assert (cpu.updates, cpu.updates_per_iteration, cpu.iterations) == (7500, 137, 56)  # 1.5x GA-DDPG's ratio
     assert cpu.iterations == cpu.warmup_iterations + -(-cpu.updates // cpu.updates_per_iteration)
     with pytest.raises(ValueError, match="preset"):
         with_preset("tpu")
@@ -207,7 +207,7 @@ def test_runs_that_differ_only_in_traced_or_schedule_fields_share_one_program_ke
     cosine = dataclasses.replace(base, lr_schedule="cosine")
     assert run_key(dataclasses.replace(cosine, updates=7)) != run_key(cosine)
     assert run_key(dataclasses.replace(cosine, seed=3, q=1.8)) == run_key(cosine)
-    assert run_key(cosine).agent_config().total_updates == cosine.updates_in_run == 48 * 137
+    assert run_key(cosine).agent_config().total_updates == cosine.updates_in_run == 55 * 137
     assert evaluator_key(dataclasses.replace(cosine, updates=7)) == evaluator_key(base)  # the policy reads no rate
 
 

@@ -31,14 +31,16 @@ POLICY_GOALS = ("expert", "nearest")  # TrainConfig.policy_goals
 # anyway), 32 envs per iteration and buffers of 30k transitions each. Its replay also stores each cloud's
 # PointNet++ grouping (recomputing it per update cost more than the networks). Its learning rates are 3x
 # GA-DDPG's and its goal-aux weight a tenth (see TrainConfig.aux_weight). It runs 1.5x GA-DDPG's updates per
-# episode (30 per 7), 6500 updates in 49 iterations: with GA-DDPG's network 24.0 % YCB success in 26 min, with the
-# default learner and critic 49.3 % and 44.1 % (seeds 0, 1) in ~28 min (docs/results.md, 30 x 1 episodes). With
-# Handover-Sim's trigger box (TrainConfig.trigger_z) it gave 10.4 %, against 8.6 % with 40/7 and 6000 updates in
-# 34 iterations; 60/7 and 9000 updates in 34 iterations did not beat the latter: more episodes help here, more
-# updates on the same ones do not. The rollouts, not the updates, are most of a CPU iteration. Its target networks
-# follow 50x faster than GA-DDPG's (tau 5e-3, the Q2 head copied every 200 updates): with GA-DDPG's rates a
-# 6.5k-update run keeps its targets near their initialisation, and the critics' mean Q ended at -1.1 to -1.6
-# against rewards in [0, 1] (docs/results.md, "The critic of a short run").
+# episode (30 per 7). With 6500 updates in 49 iterations: with GA-DDPG's network 24.0 % YCB success in 26 min,
+# with the default learner and critic 57.9 % and 41.5 % (seeds 0, 1; docs/results.md, 30 x 3 episodes) in 36 min
+# on one CPU device. Spreading the env and update batches over one device per core (`jax_setup.shard_batch`) made
+# an iteration ~15 % faster, and the run spends that on 7500 updates in 56 iterations: more episodes helped here
+# (with Handover-Sim's trigger box, TrainConfig.trigger_z, 10.4 % against 8.6 % with 40/7 and 6000 updates in 34
+# iterations), more updates on the same ones did not (60/7 and 9000 updates in 34 iterations). The rollouts, not
+# the updates, are most of a CPU iteration. Its target networks follow 50x faster than GA-DDPG's (tau 5e-3, the Q2
+# head copied every 200 updates): with GA-DDPG's rates a 6.5k-update run keeps its targets near their
+# initialisation, and the critics' mean Q ended at -1.1 to -1.6 against rewards in [0, 1] (docs/results.md, "The
+# critic of a short run").
 # Another preset lists the fields where it differs from those.
 PRESET_DEFAULTS: dict[str, dict[str, Any]] = {
     "cpu": {},
@@ -210,8 +212,8 @@ class TrainConfig:
                                                                        "approach, m in the hand frame "
                                                                        "(Handover-Sim's: 0.06 0.11)",
                                             metavar=("MIN", "MAX"))
-    # Each evaluation of the cpu run takes ~35 s of its ~30 minutes on 2 cores, so the default evaluates at
-    # iteration 25 and at the end.
+    # An evaluation of the cpu run takes ~45 s of its ~30 minutes on 2 cores (its first ~3 minutes, building the
+    # evaluator), so the default evaluates at iteration 28 and at the end.
     eval_every: int = option(28, "iterations between evaluations, 0 for none (a run also evaluates at its end)")
     eval_episodes: int = option(36, "episodes per evaluation, spread over the eval objects")
     checkpoint_every: int = option(10, "iterations between checkpoints; one is also written at the end")

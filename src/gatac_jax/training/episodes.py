@@ -84,9 +84,10 @@ def training_episodes(env: GraspEnv, expert: Expert, act: ActFn, keys: jax.Array
     def decide(state, key) -> rollout.Decision:
         k_act, k_dart, k_dagger = jax.random.split(key, 3)
         expert_action, goal, at_grasp = jax.vmap(expert.act)(state, grasp_ids)
-        # The policy's forward pass is skipped outright in expert iterations (a batch-level cond).
-        policy_action = jax.lax.cond(expert_iteration, lambda: jnp.zeros((batch, 6)),
-                                     lambda: act(state.obs, k_act))
+        # The policy's forward pass is skipped outright in expert iterations (a batch-level cond). Both branches
+        # say where their rows live: without it XLA may compute the whole batch's pass on every device.
+        policy_action = jax.lax.cond(expert_iteration, lambda: shard_batch(jnp.zeros((batch, 6)), batch),
+                                     lambda: shard_batch(act(shard_batch(state.obs, batch), k_act), batch))
         expert_acts = state.info["step"] < init_steps
         label_action, label_goal = expert_action, goal
         if replan_candidates:
