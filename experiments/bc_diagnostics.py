@@ -249,7 +249,7 @@ def study_offline(args) -> None:
                                                    loss_config.dense_radius)
             chosen = select_dense_grasp(grasps, logits, centre_valid, goal)
             dense_goal = losses.goal_loss(chosen, batch["goal"], batch["success"], False)
-            to_set = jnp.where(batch["goal_set_valid"], losses._pm_rows(losses.goal_control_points(chosen)[:, None],
+            to_set = jnp.where(batch["goal_set_valid"], losses.pm_rows(losses.goal_control_points(chosen)[:, None],
                                                                         batch["goal_set_points"]), jnp.inf)
             dense_to_set = jnp.mean(jnp.min(to_set, axis=1))
             dense_loss = loss_config.dense_weight * (match + losses.DENSE_SCORE_WEIGHT * score)
@@ -586,8 +586,8 @@ def study_nearest(args) -> None:
         order = jnp.argsort(dist, axis=1)
         nearest = jnp.take_along_axis(sets, order[:, :1, None, None], axis=1)[:, 0]
         label = losses.goal_control_points(b["goal"])
-        label_gap.append(jnp.minimum(losses._pm_rows(label, nearest),
-                                     losses._pm_rows(label[:, losses.FLIPPED_POINTS], nearest)))
+        label_gap.append(jnp.minimum(losses.pm_rows(label, nearest),
+                                     losses.pm_rows(label[:, losses.FLIPPED_POINTS], nearest)))
         steps.append(config.horizon - b["remaining"])
         rot = quat_wxyz_to_matrix(b["object_pose"][:, :4])
         chosen = jnp.take_along_axis(poses[b["object_id"]], order[:, :k_max, None, None], axis=1)  # object frame
@@ -697,7 +697,7 @@ def study_dense(args) -> None:
         hand = CONTROL_POINTS_ROTZ - jnp.mean(CONTROL_POINTS_ROTZ[2:], axis=0)  # the hand's rotation, contact at 0
         predicted = pose_control_points(grasps)  # (B, M, 6, 3)
         predicted_contact = jnp.mean(predicted[:, :, 2:], axis=2, keepdims=True)
-        trivial = jnp.stack([losses.masked_mean(losses._pm_rows(p, target), has) for p in (
+        trivial = jnp.stack([losses.masked_mean(losses.pm_rows(p, target), has) for p in (
             hand + centre_xyz[:, :, None], hand + target_contact, target - target_contact + centre_xyz[:, :, None],
             predicted - predicted_contact + target_contact, target - target_contact + predicted_contact)])
         return match, score, trivial, jnp.mean(has)

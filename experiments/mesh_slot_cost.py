@@ -34,7 +34,7 @@ def mesh_objects(folder: Path, count: int, slots: int) -> list[ObjectSpec]:
             mesh = mesh_import.load_mesh(path, 0.015)
         except mesh_import.MeshImportError:
             continue
-        hulls.append(mesh_import._limit_vertices(np.asarray(mesh.convex_hull.vertices)))
+        hulls.append(mesh_import.limit_vertices(np.asarray(mesh.convex_hull.vertices)))
         if len(hulls) == count:
             break
     return [ObjectSpec(f"m{i}", tuple(Part("mesh", vertices=tuple(map(tuple, hulls[(i + j) % len(hulls)] * 0.5

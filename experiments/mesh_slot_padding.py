@@ -46,7 +46,7 @@ def hulls(folder: Path, count: int) -> list[tuple[mujoco.MjModel, mesh_slots.Hul
             mesh = mesh_import.load_mesh(path, SCALE)
         except mesh_import.MeshImportError:
             continue
-        vertices = mesh_import._limit_vertices(np.asarray(mesh.convex_hull.vertices))
+        vertices = mesh_import.limit_vertices(np.asarray(mesh.convex_hull.vertices))
         spec = mujoco.MjSpec()
         spec.add_material(name="any")  # mjx.ray under jit needs one material (shared/reference/mjx_notes.md §5.2)
         add_object_body(spec, ObjectSpec(path.stem, (Part("mesh", vertices=tuple(map(tuple, vertices))),), 0.1),

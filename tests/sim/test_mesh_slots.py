@@ -80,7 +80,7 @@ def sensed():
         qpos = _poses(alone, obj)
         # The shared model's qpos has the same layout: the object body and its free joint come last in both.
         out[obj.name] = (alone, _sense(alone, np.zeros(len(qpos), int), qpos), _sense(shared, np.full(
-            len(qpos), object_id), qpos), object_table._assign_slots(obj, object_table.slot_layout(SHARED)))
+            len(qpos), object_id), qpos), object_table.assign_slots(obj, object_table.slot_layout(SHARED)))
     return shared, out
 
 
@@ -89,7 +89,7 @@ def test_mesh_slots_are_padded_and_left_out_of_mjx_ray(sensed):
     assert object_table.slot_layout(SHARED) == ("box", "mesh", "mesh")
     assert len(shared.index.mesh_slots) == 2
     assert all(shared.mj_model.geom_group[g] == mesh_slots.MESH_SLOT_GROUP for g in shared.index.mesh_slots)
-    counts = {mesh_slots.hull_of(object_table._compile_alone(o), i).counts
+    counts = {mesh_slots.hull_of(object_table.compile_alone(o), i).counts
               for o in (MESH_ONE, MESH_TWO) for i in range(len(o.parts))}
     assert len(counts) == 3 and shared.table.mesh_vert.shape[1:] == (2, max(c[0] for c in counts), 3)
 

@@ -118,7 +118,7 @@ def goal_control_points(goal: jax.Array) -> jax.Array:
 
 def point_matching(points_a: jax.Array, points_b: jax.Array, mask: jax.Array) -> jax.Array:
     """GA-DDPG's PM loss: L1 over xyz, mean over the 6 points and the masked batch."""
-    return masked_mean(_pm_rows(points_a, points_b), mask)
+    return masked_mean(pm_rows(points_a, points_b), mask)
 
 
 # The rotz control points of a grasp turned by pi about its approach axis: the two fingers' points swap.
@@ -129,9 +129,9 @@ def goal_loss(goal_pred: jax.Array, goal: jax.Array, mask: jax.Array, symmetric:
     """Goal-aux point matching of predicted and stored goals (B, 7) over the masked rows; `symmetric` takes the
     nearer of the stored grasp and its half-turned twin for each row."""
     pred, target = goal_control_points(goal_pred), goal_control_points(goal)
-    per_row = _pm_rows(pred, target)
+    per_row = pm_rows(pred, target)
     if symmetric:
-        flipped = _pm_rows(pred, target[:, FLIPPED_POINTS])
+        flipped = pm_rows(pred, target[:, FLIPPED_POINTS])
         per_row = jnp.minimum(per_row, flipped)
     return masked_mean(per_row, mask)
 
@@ -158,7 +158,7 @@ def with_goal_sets(batch: dict[str, jax.Array], grasp_points: jax.Array, grasp_v
                 goal_set_valid=grasp_valid[ids])
 
 
-def _pm_rows(points_a: jax.Array, points_b: jax.Array) -> jax.Array:
+def pm_rows(points_a: jax.Array, points_b: jax.Array) -> jax.Array:
     """Point matching per row (no batch mean): (..., 6, 3) x (..., 6, 3) -> (...)."""
     return jnp.mean(jnp.sum(jnp.abs(points_a - points_b), axis=-1), axis=-1)
 
@@ -171,8 +171,8 @@ def goal_set_loss(goal_pred: jax.Array, goal: jax.Array, set_points: jax.Array, 
     than the stored goal's; mean over the masked rows."""
     pred, target = goal_control_points(goal_pred), goal_control_points(goal)
     near = set_valid & (hand_distance(set_points) <= hand_distance(target)[:, None] + margin)
-    to_set = jnp.where(near, _pm_rows(pred[:, None], set_points), jnp.inf)
-    per_row = jnp.minimum(_pm_rows(pred, target), jnp.min(to_set, axis=1))
+    to_set = jnp.where(near, pm_rows(pred[:, None], set_points), jnp.inf)
+    per_row = jnp.minimum(pm_rows(pred, target), jnp.min(to_set, axis=1))
     return masked_mean(per_row, mask)
 
 
@@ -213,7 +213,7 @@ def dense_grasp_loss(grasps: jax.Array, logits: jax.Array, centre_xyz: jax.Array
     the centres that have one; the score logits' (B, M) binary cross-entropy for "has one", mean over the valid
     centres)."""
     target, has = dense_targets(centre_xyz, centre_valid, set_points, set_valid, radius)
-    match = masked_mean(_pm_rows(pose_control_points(grasps), target), has)
+    match = masked_mean(pm_rows(pose_control_points(grasps), target), has)
     score = masked_mean(optax.sigmoid_binary_cross_entropy(logits, has.astype(logits.dtype)), centre_valid)
     return match, score
 

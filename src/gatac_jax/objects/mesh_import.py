@@ -100,7 +100,7 @@ def convex_parts(mesh: trimesh.Trimesh, path: Path, max_parts: int = 8) -> list[
     return [np.asarray(v) for v, _ in pieces if len(v) >= 4]
 
 
-def _limit_vertices(vertices: np.ndarray) -> np.ndarray:
+def limit_vertices(vertices: np.ndarray) -> np.ndarray:
     """A hull with at most MAX_HULL_VERTICES vertices: the hull's vertices, thinned by farthest-point sampling."""
     hull = trimesh.convex.convex_hull(vertices).vertices
     if len(hull) <= MAX_HULL_VERTICES:
@@ -118,7 +118,7 @@ def import_object(path: str | Path, scale: float, density: float = DEFAULT_DENSI
     """One mesh file as an object made of convex mesh parts (mass from its volume at `density` kg/m^3)."""
     path = Path(path)
     mesh = load_mesh(path, scale)
-    parts = tuple(Part("mesh", vertices=tuple(map(tuple, _limit_vertices(v).astype(float))))
+    parts = tuple(Part("mesh", vertices=tuple(map(tuple, limit_vertices(v).astype(float))))
                   for v in convex_parts(mesh, path))
     if not parts:
         raise MeshImportError(f"{path}: convex decomposition returned no usable piece")

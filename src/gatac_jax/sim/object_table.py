@@ -112,7 +112,7 @@ def build_table(objects: Sequence[ObjectSpec], rgba: tuple[float, float, float, 
                 ) -> ObjectTable:
     """Packs `objects` into the rows of their shared slot layout (see the module docstring)."""
     layout = slot_layout(objects)
-    alone = [_compile_alone(obj) for obj in objects]
+    alone = [compile_alone(obj) for obj in objects]
     hulls = [_slot_hulls(obj, model, layout) for obj, model in zip(objects, alone)]
     flat = [h for obj_hulls in hulls for h in obj_hulls]
     counts = mesh_slots.common_counts(flat) if flat else (0, 0, 0, 0)
@@ -192,7 +192,7 @@ def _anchor(obj: ObjectSpec) -> tuple[float, float, float]:
     return tuple(float(c) for c in centre)
 
 
-def _assign_slots(obj: ObjectSpec, layout: tuple[str, ...]) -> list[int | None]:
+def assign_slots(obj: ObjectSpec, layout: tuple[str, ...]) -> list[int | None]:
     """For each slot of `layout`, the index of the part of `obj` it holds (parts fill slots of their kind in
     order), or None for an unused slot."""
     free = {kind: [i for i, k in enumerate(layout) if k == kind] for kind in set(layout)}
@@ -209,7 +209,7 @@ def _object_row(obj: ObjectSpec, alone: mujoco.MjModel, layout: tuple[str, ...],
     anchor = _anchor(obj)
     row = {k: [] for k in ("geom_size", "geom_pos", "geom_quat", "geom_rgba", "geom_friction", "geom_rbound",
                            "geom_aabb")}
-    for kind, index in zip(layout, _assign_slots(obj, layout)):
+    for kind, index in zip(layout, assign_slots(obj, layout)):
         used = index is not None
         if kind == "mesh":
             model, geom = (alone, index) if used else (_unused_mesh_model(), 0)
@@ -236,7 +236,7 @@ def _object_row(obj: ObjectSpec, alone: mujoco.MjModel, layout: tuple[str, ...],
 def _slot_hulls(obj: ObjectSpec, alone: mujoco.MjModel, layout: tuple[str, ...]) -> list[mesh_slots.Hull]:
     """The hulls of `obj`'s mesh slots, in slot order (the unused-mesh cube where it has no part for a slot)."""
     return [mesh_slots.hull_of(alone, index) if index is not None else _unused_hull()
-            for kind, index in zip(layout, _assign_slots(obj, layout)) if kind == "mesh"]
+            for kind, index in zip(layout, assign_slots(obj, layout)) if kind == "mesh"]
 
 
 def _mesh_rows(hulls: list[mesh_slots.Hull], counts: tuple[int, int, int, int]) -> dict[str, np.ndarray]:
@@ -252,7 +252,7 @@ def _mesh_rows(hulls: list[mesh_slots.Hull], counts: tuple[int, int, int, int]) 
             "mesh_edge_face_normal": stack("edge_face_normal", (e, 2, 3))}
 
 
-def _compile_alone(obj: ObjectSpec) -> mujoco.MjModel:
+def compile_alone(obj: ObjectSpec) -> mujoco.MjModel:
     """`obj` compiled by itself (a free body, geom i = part i), as the scene compiles it."""
     spec = mujoco.MjSpec()
     add_object_body(spec, obj, pos=(0.0, 0.0, 1.0))
@@ -263,7 +263,7 @@ def _compile_alone(obj: ObjectSpec) -> mujoco.MjModel:
 
 @functools.cache
 def _unused_mesh_model() -> mujoco.MjModel:
-    return _compile_alone(ObjectSpec("unused", (_unused_part("mesh"),), mass=1.0))
+    return compile_alone(ObjectSpec("unused", (_unused_part("mesh"),), mass=1.0))
 
 
 @functools.cache
