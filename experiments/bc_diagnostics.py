@@ -59,6 +59,7 @@ import functools
 import time
 
 from gatac_jax.jax_setup import enable_compilation_cache
+from gatac_jax.learn.losses import ALGOS
 
 CHUNK = 250  # updates per compiled scan
 
@@ -783,7 +784,7 @@ def main() -> None:
                    help="offline: the goal-conditioned action head reads the row's true goal in training (needs "
                         "--set goal_conditioned=true); held-out BC and the closed loop use the predicted goal")
     p.add_argument("--own", action="store_true", help="offline: also evaluate the run's own actor first")
-    p.add_argument("--algo", default="tac", choices=("bc", "ddpg", "tac"), help="trainer: the loss")
+    p.add_argument("--algo", default="tac", choices=ALGOS, help="trainer: the loss")
     p.add_argument("--expert-batch", action="store_true",
                    help="trainer: batches from the expert buffer alone (default: half expert, half online)")
     p.add_argument("--max-grasps", type=int, default=None,

@@ -84,13 +84,13 @@ def test_aux_on_policy_rows_adds_the_failed_policy_rows_to_the_goal_mask(batch):
 def compiled():
     """Jitted updates for each algorithm on the cpu preset (compiled once per module)."""
     out = {}
-    for algo in ("bc", "ddpg", "tac"):
+    for algo in losses.ALGOS:
         config = agent.AgentConfig(preset="cpu", loss=LossConfig(algo=algo))
         out[algo] = (config, jax.jit(lambda s, b, k, h, c=config: agent.update(c, s, b, k, h)))
     return out
 
 
-@pytest.mark.parametrize("algo", ["bc", "ddpg", "tac"])
+@pytest.mark.parametrize("algo", losses.ALGOS)
 def test_updates_change_parameters_and_stay_finite(compiled, batch, algo):
     config, update = compiled[algo]
     state = agent.init(jax.random.PRNGKey(0), config, NUM_POINTS)

@@ -181,7 +181,7 @@ def np_bc_and_aux(np_batch, mean, goal_pred):
     return bc, aux
 
 
-@pytest.mark.parametrize("algo", ["bc", "ddpg", "tac"])
+@pytest.mark.parametrize("algo", losses.ALGOS)
 @pytest.mark.parametrize("q", [1.0, 2.0])
 def test_actor_loss_terms_and_signs_match_numpy(setup, algo, q):
     """actor = lam * BC + (1 - lam) * apply_rl * RL + w * aux (bc: BC + w * aux), RL = mean over the rl rows of
