@@ -61,7 +61,7 @@ def main(argv=None) -> int:
     from gatac_jax.env import rollout
     from gatac_jax.env.grasp import GraspEnv
     from gatac_jax.expert.policy import Expert
-    from gatac_jax.expert.rollout import DartConfig, expert_episodes
+    from gatac_jax.expert.episodes import DartConfig, expert_episodes
     from gatac_jax.objects import library
     from gatac_jax.objects.mesh_import import MeshImportError
     from gatac_jax.sim.camera import parse_camera

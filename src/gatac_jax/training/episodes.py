@@ -37,7 +37,7 @@ import jax.numpy as jnp
 from gatac_jax.env import rollout
 from gatac_jax.env.grasp import GraspEnv
 from gatac_jax.expert.policy import Expert
-from gatac_jax.expert.rollout import DartConfig, dart_action
+from gatac_jax.expert.episodes import DartConfig, dart_action
 from gatac_jax.jax_setup import shard_batch
 
 # (obs dict with points (B, N, 3), valid (B, N), remaining_steps (B,); key) -> actions (B, 6) in env units.

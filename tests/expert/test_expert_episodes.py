@@ -12,7 +12,7 @@ from gatac_jax.config import EnvConfig
 from gatac_jax.env.grasp import GraspEnv
 from gatac_jax.objects import grasps
 from gatac_jax.expert.policy import Expert, ExpertConfig, hand_point_distance
-from gatac_jax.expert.rollout import DartConfig, expert_episodes
+from gatac_jax.expert.episodes import DartConfig, expert_episodes
 from gatac_jax.learn.losses import goal_control_points
 from gatac_jax.sim import control, object_spec
 from gatac_jax.sim.geometry import quat_wxyz_to_matrix
