@@ -26,7 +26,6 @@ from gatac_jax.expert.policy import Expert, ExpertConfig
 from gatac_jax.jax_setup import shard_batch
 from gatac_jax.learn import agent, losses, replay
 from gatac_jax.learn.losses import Hyper
-from gatac_jax.learn.networks import ACTION_SCALE
 from gatac_jax.learn.pointnet2 import PRESETS
 from gatac_jax.training import episodes
 from gatac_jax.training.config import TrainConfig
@@ -52,8 +51,11 @@ def finite_rows(rows: dict[str, jax.Array]) -> jax.Array:
 def make_act(config: TrainConfig, actor_params: Any, deterministic: bool) -> episodes.ActFn:
     """The acting policy: tanh(mean) when deterministic (evaluation); else a sample from pi (tac), tanh(mean)
     plus clipped Gaussian noise (ddpg), or tanh(mean) (bc, or any algorithm with `config.explore` off: its
-    exploration is then the expert's DART and DAgger)."""
+    exploration is then the expert's DART and DAgger). ddpg's noise is a fraction of the action limits of the env
+    it acts in (`config.env_config()`; no TrainConfig field changes them, so they equal the `networks.ACTION_SCALE`
+    that `losses.squash` spans)."""
     agent_config = config.agent_config()
+    limits = config.env_config().action_limits
 
     def act(obs, key):
         mean, log_std, goal = agent_config.actor.apply(actor_params, obs["points"], obs["valid"],
@@ -62,7 +64,7 @@ def make_act(config: TrainConfig, actor_params: Any, deterministic: bool) -> epi
             return losses.squash(mean)
         if config.algo == "tac":
             return losses.sample_action((mean, log_std, goal), key)[1]
-        scale = jnp.asarray(ACTION_SCALE)
+        scale = jnp.asarray(limits)
         noise = jnp.clip(jax.random.normal(key, mean.shape) * config.explore_noise, -config.explore_noise_clip,
                          config.explore_noise_clip)
         return losses.squash(mean) + noise * scale
