@@ -25,6 +25,20 @@ from gatac_jax.learn.pointnet2 import PRESETS
 from gatac_jax.sim.camera import parse_camera
 
 POLICY_GOALS = ("expert", "nearest")  # TrainConfig.policy_goals
+# The most expert-acted first steps of a policy iteration unless --expert-init-max says otherwise (bc: 0).
+EXPERT_INIT_STEPS = 15
+
+# GA-DDPG's values (`ga_ddpg.md` §4.3, §5.5) of the fields where the cpu preset departs from them: the paper preset
+# takes them from here, and their --help names them (`_ga_ddpg`). GA-DDPG runs 20 updates per iteration of 7
+# one-episode workers.
+GA_DDPG_UPDATES, GA_DDPG_WORKERS = 20, 7
+GA_DDPG: dict[str, Any] = {"updates_per_episode": GA_DDPG_UPDATES / GA_DDPG_WORKERS, "aux_weight": 1.0,
+                           "encoder_lr": 1e-3, "head_lr": 3e-4, "tau": 1e-4, "hard_update_interval": 3000}
+
+
+def _ga_ddpg(name: str) -> str:
+    """A help string's note of GA-DDPG's value of field `name`."""
+    return f"(GA-DDPG: {GA_DDPG[name]:g})"
 
 # Per-preset defaults. TrainConfig's own defaults are the `cpu` preset, the default run: ~30 minutes on 2 cores
 # (docs/results.md), a small encoder, a 56x56 camera (a quarter of the rays; the cloud is accumulated over steps
@@ -45,8 +59,7 @@ PRESET_DEFAULTS: dict[str, dict[str, Any]] = {
     # GA-DDPG's scale: its encoder, 112x112 camera, batch 256, 500k-transition buffers, 80k updates.
     # A GPU groups a batch in well under a millisecond, so its 2 x 500k rows do not store the grouping (+37 KB each).
     "paper": {"num_envs": 256, "batch_size": 256, "camera": "112x112", "replay_capacity": 500_000,
-              "updates": 80_000, "updates_per_episode": 20 / 7, "store_groups": False, "aux_weight": 1.0,
-              "encoder_lr": 1e-3, "head_lr": 3e-4, "tau": 1e-4, "hard_update_interval": 3000},
+              "updates": 80_000, "store_groups": False, **GA_DDPG},
 }
 
 # Fields that may change when a run is resumed; every other field must match the checkpoint's.
@@ -99,9 +112,9 @@ class TrainConfig:
     # The cpu preset uses 0.1, 3e-3 and 9e-4: offline BC on the expert buffer of a default run (15k rows, 3000
     # updates) reached a held-out point-matching loss of 1.78 cm with them and ~2.0 cm with GA-DDPG's values; the
     # aux loss (3x the BC loss in size) dominated the small shared encoder's gradient (docs/results.md).
-    aux_weight: float = option(0.1, "goal-aux loss weight (GA-DDPG: 1)")
-    encoder_lr: float = option(3e-3, "Adam learning rate of the PointNet++ encoders (GA-DDPG: 1e-3)")
-    head_lr: float = option(9e-4, "AdamW learning rate of the MLP heads (GA-DDPG: 3e-4)")
+    aux_weight: float = option(0.1, f"goal-aux loss weight {_ga_ddpg('aux_weight')}")
+    encoder_lr: float = option(3e-3, f"Adam learning rate of the PointNet++ encoders {_ga_ddpg('encoder_lr')}")
+    head_lr: float = option(9e-4, f"AdamW learning rate of the MLP heads {_ga_ddpg('head_lr')}")
     # "ga-ddpg": its step decays at fixed update counts (8k, 16k, ... for the encoders; 20k, 40k, ... for the heads),
     # which a 6.5k-update run never reaches; "cosine": from the rates above to 0 over `updates`.
     lr_schedule: str = option("ga-ddpg", "learning-rate decay of both networks: ga-ddpg (its steps: the encoders' "
@@ -111,8 +124,9 @@ class TrainConfig:
     # GA-DDPG: the actor and Q1 heads Polyak-averaged with tau 1e-4 every update, the Q2 head copied every 3000
     # updates, over 80k updates: ~8 time constants and ~27 copies per run; the paper preset's. The cpu preset's 5e-3
     # and 200 give its 6.5k updates ~33 time constants and ~32 copies.
-    tau: float = option(5e-3, "Polyak rate of the actor and Q1 target heads (GA-DDPG: 1e-4)")
-    hard_update_interval: int = option(200, "updates between copies of the Q2 head to its target (GA-DDPG: 3000)")
+    tau: float = option(5e-3, f"Polyak rate of the actor and Q1 target heads {_ga_ddpg('tau')}")
+    hard_update_interval: int = option(200, "updates between copies of the Q2 head to its target "
+                                            f"{_ga_ddpg('hard_update_interval')}")
     # So that Q starts near 0 and the bootstrapped targets carry no random initial function (`Critic`).
     critic_init_scale: float | None = option(3e-3, "the Q output layers start uniform in [-S, S], DDPG's (none: "
                                                    "Xavier, GA-DDPG's)", metavar="S")
@@ -162,7 +176,8 @@ class TrainConfig:
     batch_size: int = option(128, "transitions per update: half expert buffer, half online buffer")
     updates: int = option(7_500, "gradient updates in all (the run's length)")
     # GA-DDPG: 20 updates per iteration of 7 one-episode workers, the paper preset's; the cpu preset's 1.5x that.
-    updates_per_episode: float = option(30 / 7, "gradient updates per collected episode (GA-DDPG's: 20 per 7)")
+    updates_per_episode: float = option(30 / 7, "gradient updates per collected episode (GA-DDPG's: "
+                                                f"{GA_DDPG_UPDATES} per {GA_DDPG_WORKERS})")
     replay_capacity: int = option(30_000, "transitions per buffer (expert and online)")
     store_groups: bool = option(True, "rows keep both clouds' PointNet++ grouping, computed once "
                                       "(`replay.group_spec`)")
@@ -170,10 +185,11 @@ class TrainConfig:
                                        "(`replay.OBJECT_FIELDS`; the dense head needs them)")
     warmup_iterations: int = option(1, "first iterations: expert episodes only, no updates (GA-DDPG fills for 10)")
     expert_ratio: float = option(0.5, "probability that an iteration is an expert (DART) iteration")
-    # None is the algorithm's own, 15, or 0 for bc (GA-DDPG's BC acts from the first step). See
+    # None is the algorithm's own, EXPERT_INIT_STEPS, or 0 for bc (GA-DDPG's BC acts from the first step). See
     # `expert_init_steps`.
     expert_init_max: int | None = option(None, "policy iterations: the expert acts for the first k ~ U{0..MAX} "
-                                               "steps", default_text="none: 15, bc 0, as GA-DDPG", metavar="MAX")
+                                               "steps", default_text=f"none: {EXPERT_INIT_STEPS}, bc 0, as GA-DDPG",
+                                               metavar="MAX")
     # False: they act with tanh(mean), as bc always does (its exploration is the expert's DART and DAgger labels).
     explore: bool = option(True, "policy iterations explore: tac samples from its policy, ddpg adds clipped "
                                  "Gaussian noise to tanh(mean) (no: tanh(mean), as bc)")
@@ -200,7 +216,7 @@ class TrainConfig:
     explore_noise: float = option(0.1, "ddpg: exploration noise, Gaussian std as a fraction of each action limit")
     explore_noise_clip: float = option(0.25, "ddpg: the exploration noise is clipped at this fraction of each "
                                              "action limit")
-    horizon: int = option(30, "policy steps per episode")
+    horizon: int = option(EnvConfig.horizon, "policy steps per episode")
     camera: str = option("56x56", "wrist camera HxW")
     # Handover-Sim's box reaches 0.11 m (the fingertips) and fires about one 1.6 cm approach step before the
     # expert's grasp: the expert itself, closing on it, lifts 66 % of the YCB proxies; with 0.09 m, 92 %
@@ -289,7 +305,7 @@ class TrainConfig:
         """The most expert-acted first steps of a policy iteration (`expert_init_max`, or the algorithm's own)."""
         if self.expert_init_max is not None:
             return self.expert_init_max
-        return 0 if self.algo == "bc" else 15
+        return 0 if self.algo == "bc" else EXPERT_INIT_STEPS
 
     @property
     def updates_per_iteration(self) -> int:
