@@ -30,6 +30,7 @@ from gatac_jax.cli import ArgumentParser, output_file
 from gatac_jax.jax_setup import batch_sharding, enable_compilation_cache, shard_batch
 from gatac_jax.learn.losses import ALGOS
 from gatac_jax.sim.camera import parse_camera
+from gatac_jax.training.config import PRESET_DEFAULTS
 
 
 def _parse_batches(text: str) -> list[int]:
@@ -238,7 +239,7 @@ def main(argv: list[str] | None = None) -> int:
                        help="box: one box in every env; train/ycb: a different object per env (default box)")
     env_p.add_argument("--json", type=output_file, metavar="FILE", help="also write the rows as a JSON list to FILE")
     up = sub.add_parser("update", help="learner update throughput")
-    up.add_argument("--preset", choices=["cpu", "paper"], default="cpu", help="encoder preset (default cpu)")
+    up.add_argument("--preset", choices=tuple(PRESET_DEFAULTS), default="cpu", help="encoder preset (default cpu)")
     up.add_argument("--batch", type=_parse_batches, default=[256], help="comma-separated batch sizes (default 256)")
     up.add_argument("--algo", choices=ALGOS, default="tac", help="algorithm (default tac)")
     up.add_argument("--steps", type=int, default=20, help="timed updates (default 20)")

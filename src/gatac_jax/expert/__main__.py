@@ -17,6 +17,11 @@ from gatac_jax.jax_setup import enable_compilation_cache
 
 
 def parse_args(argv):
+    # For the defaults that the help names (this imports the env and the expert, which main needs anyway).
+    from gatac_jax.config import EnvConfig
+    from gatac_jax.expert.episodes import DartConfig
+
+    env_defaults, dart = EnvConfig(), DartConfig()
     p = ArgumentParser(prog="python -m gatac_jax.expert", description=__doc__.splitlines()[0])
     p.add_argument("--objects", default="train", help="train (procedural), ycb (the 9 proxies) or a mesh file/folder")
     p.add_argument("--scale", type=float, default=None, help="factor from the mesh units to metres (mesh paths)")
@@ -25,14 +30,17 @@ def parse_args(argv):
     p.add_argument("--num-envs", type=int, default=64, help="envs per batch (default 64)")
     p.add_argument("--camera", default="112x112", help="wrist camera HxW or none (default 112x112)")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--dart", action="store_true", help="add DART perturbations (steps 6-12, p = 0.5)")
+    p.add_argument("--dart", action="store_true",
+                   help=f"add DART perturbations (steps {dart.steps[0]}-{dart.steps[1]}, p = {dart.prob:g})")
     p.add_argument("--trigger", action="store_true",
                    help="the point-cloud grasp trigger may also close the hand (as in the learner's episodes); "
                         "shows how much of the expert's success survives a learner that closes on the trigger")
     p.add_argument("--trigger-min-points", type=int, default=None,
-                   help="points in the cage box that fire the trigger (default: EnvConfig's, 50)")
+                   help="points in the cage box that fire the trigger (default: EnvConfig's, "
+                        f"{env_defaults.trigger_min_points})")
     p.add_argument("--trigger-z", type=float, nargs=2, metavar=("MIN", "MAX"), default=None,
-                   help="the cage box along the approach, m in the hand frame (default: EnvConfig's, 0.06 0.09; Handover-Sim's: 0.06 0.11)")
+                   help="the cage box along the approach, m in the hand frame (default: EnvConfig's, "
+                        f"{' '.join(f'{z:g}' for z in env_defaults.trigger_z_range)}; Handover-Sim's: 0.06 0.11)")
     p.add_argument("--json", type=output_file, metavar="FILE",
                    help="write {objects: {name: {success, episodes}}, overall, median_steps} to FILE")
     args = p.parse_args(argv)
