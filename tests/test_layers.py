@@ -1,7 +1,8 @@
-"""The package's layers (docs/architecture.md): no module imports from a layer above its own.
+"""The package's layers (docs/architecture.md): no module imports from a layer above its own, and the import graph
+has no cycle at all (not even inside one layer).
 
 Every module of src/gatac_jax is parsed (nothing is imported), and every import it makes counts, function-local
-ones included: a local import hides a cycle from Python, not from this test.
+ones included: a local import hides a cycle from Python, not from these tests.
 """
 
 import ast
@@ -122,3 +123,45 @@ def test_a_local_back_edge_is_found(tmp_path, monkeypatch):
 def test_no_module_imports_from_a_layer_above_its_own():
     found = violations()
     assert not found, "layer violations:\n" + "\n".join(found)
+
+
+def cycles() -> list[list[str]]:
+    """One cycle of the module import graph (`imports_of`, local imports included) per back edge that a depth-first
+    search finds, each as [a, b, ..., a]; [] when the graph is acyclic. An import of a package counts as an edge
+    to its `__init__`."""
+    graph = {name: sorted({t for t, _ in imports_of(name) if t in MODULES and t != name}) for name in MODULES}
+    state: dict[str, int] = {}  # 1: on the current path, 2: done
+    path: list[str] = []
+    found = []
+
+    def visit(name: str) -> None:
+        state[name] = 1
+        path.append(name)
+        for target in graph[name]:
+            if state.get(target) == 1:
+                found.append(path[path.index(target):] + [target])
+            elif target not in state:
+                visit(target)
+        path.pop()
+        state[name] = 2
+
+    for name in sorted(graph):
+        if name not in state:
+            visit(name)
+    return found
+
+
+def test_a_cycle_is_found(tmp_path, monkeypatch):
+    # Two modules of one layer that import each other, one of them only inside a function.
+    a, b = tmp_path / "a.py", tmp_path / "b.py"
+    a.write_text("from gatac_jax.sim import fake_b\n")
+    b.write_text("def f():\n    from gatac_jax.sim import fake_a\n")
+    monkeypatch.setitem(MODULES, "gatac_jax.sim.fake_a", a)
+    monkeypatch.setitem(MODULES, "gatac_jax.sim.fake_b", b)
+    assert not [v for v in violations() if "fake_" in v]  # one layer: no layer violation
+    assert ["gatac_jax.sim.fake_a", "gatac_jax.sim.fake_b", "gatac_jax.sim.fake_a"] in cycles()
+
+
+def test_the_import_graph_has_no_cycle():
+    found = cycles()
+    assert not found, "import cycles:\n" + "\n".join(" -> ".join(c) for c in found)
