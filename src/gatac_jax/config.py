@@ -1,4 +1,7 @@
-"""Configuration dataclasses: the one place where defaults live.
+"""EnvConfig: the environment's settings (GA-DDPG's protocol, and the simulation's own numbers).
+
+The other config dataclasses live with the code they configure (TrainConfig in `training/config.py`, AgentConfig and
+LossConfig in `learn/`, ...); docs/architecture.md, "Where defaults live", lists them and which of them a run sets.
 
 Static configuration (shapes, step counts, horizons) is frozen and hashable, so it can be closed over by jitted
 functions; numbers that vary inside a sweep (q, alpha, ...) belong in arrays, not here.
