@@ -48,7 +48,8 @@ def _ga_ddpg(name: str) -> str:
 # episode (30 per 7). With 6500 updates in 49 iterations: with GA-DDPG's network 24.0 % YCB success in 26 min,
 # with the default learner and critic 57.9 % and 41.5 % (seeds 0, 1; docs/results.md, 30 x 3 episodes) in 36 min
 # on one CPU device. Spreading the env and update batches over one device per core (`jax_setup.shard_batch`) made
-# an iteration ~15 % faster, and the run spends that on 7500 updates in 56 iterations: more episodes helped here
+# an iteration ~15-25 % faster, and the run spends that on 7500 updates in 56 iterations (53.5 % and 45.8 %, no
+# measurable change; 26 min on 2026-12-19's machine). More episodes helped earlier
 # (with Handover-Sim's trigger box, TrainConfig.trigger_z, 10.4 % against 8.6 % with 40/7 and 6000 updates in 34
 # iterations), more updates on the same ones did not (60/7 and 9000 updates in 34 iterations). The rollouts, not
 # the updates, are most of a CPU iteration. Its target networks follow 50x faster than GA-DDPG's (tau 5e-3, the Q2
