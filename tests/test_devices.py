@@ -12,12 +12,12 @@ from learn.synthetic import NUM_POINTS, synthetic_batch
 
 from gatac_jax import jax_setup
 from gatac_jax.config import EnvConfig
-from gatac_jax.env import rollout
 from gatac_jax.env.grasp import GraspEnv
 from gatac_jax.learn import agent
 from gatac_jax.learn.losses import Hyper
 from gatac_jax.sim import object_spec
 from gatac_jax.sim.camera import CameraConfig
+from gatac_jax.training import episodes
 
 
 def test_the_suite_has_two_cpu_devices_and_a_batch_is_spread_over_them():
@@ -39,14 +39,8 @@ def _episodes():
         noise = jax.random.uniform(key, centre.shape, minval=-0.01, maxval=0.01)
         return jnp.concatenate([jnp.clip(centre, -0.05, 0.05) + noise, jnp.zeros_like(centre)], axis=1)
 
-    def run(keys, ids):  # `episodes.policy_episodes`, keeping the final states
-        keys, ids = jax_setup.shard_batch((keys, ids))
-        states = jax.vmap(env.reset)(keys, ids)
-        final, _ = rollout.run(env, states, rollout.step_keys(keys[0], env.config),
-                               lambda s, key: rollout.policy_decision(act(s.obs, key)))
-        return {**rollout.outcome(final), "qpos": final.data.qpos, "points": final.obs["points"]}
-
-    return jax.jit(run)(jax.random.split(jax.random.PRNGKey(3), 4), jnp.zeros(4, jnp.int32))
+    run = jax.jit(lambda keys, ids: episodes.policy_episodes(env, act, keys, ids))
+    return run(jax.random.split(jax.random.PRNGKey(3), 4), jnp.zeros(4, jnp.int32))
 
 
 def test_env_episodes_spread_over_devices_end_as_those_of_one_device(monkeypatch):

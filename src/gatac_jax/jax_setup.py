@@ -5,7 +5,7 @@ new process (a test run, a benchmark, a training resume) would otherwise pay tha
 
 On a CPU, JAX is given one device per core (`use_every_cpu_core`, at import) and batches of envs or of replay rows
 are spread over the devices (`shard_batch`). XLA's CPU backend runs the env step's fused loops on one thread, so a
-single device kept ~1.4 of 2 cores busy and a batch spread over two kept ~1.9 (docs/benchmarks.md).
+single device kept ~1.4 of 2 cores busy and a batch spread over two kept ~1.8 (docs/benchmarks.md).
 """
 
 from __future__ import annotations
@@ -85,7 +85,8 @@ def batch_sharding(batch: int) -> NamedSharding | None:
 def shard_batch(tree, batch: int | None = None):
     """Inside jit: asks XLA to split every array leaf of `tree` whose leading axis is the batch (`batch` entries,
     by default the first leaf's leading size) over the devices (`batch_sharding`); the other leaves are left as
-    they are. Values are unchanged, only where they are computed; with one device it returns `tree` as is."""
+    they are. The computation is the same, only where it runs changes (float results may differ at rounding,
+    docs/benchmarks.md); with one device it returns `tree` as is."""
     leaves = [x for x in jax.tree.leaves(tree) if getattr(x, "ndim", 0)]
     if not leaves:
         return tree
