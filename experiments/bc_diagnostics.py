@@ -218,9 +218,9 @@ def study_offline(args) -> None:
     agent_config = config.agent_config()
     actor = agent_config.actor  # the run's network with the --set options
     params = actor.init(jax.random.PRNGKey(0), rows["points"][:1], rows["valid"][:1], rows["remaining"][:1])
-    defaults = agent.AgentConfig()  # GA-DDPG's rates, scaled
-    opt = agent.optimizer(dataclasses.replace(defaults, encoder_lr=defaults.encoder_lr * args.lr_scale,
-                                              head_lr=defaults.head_lr * args.lr_scale))
+    ga_ddpg = losses.Hyper(q=1.5, alpha=0.0, lam=1.0)  # GA-DDPG's rates (the defaults of Hyper), scaled
+    opt = agent.optimizer(agent.AgentConfig(), ga_ddpg._replace(encoder_lr=ga_ddpg.encoder_lr * args.lr_scale,
+                                                              head_lr=ga_ddpg.head_lr * args.lr_scale))
 
     loss_config = dataclasses.replace(agent_config.loss, aux_on_policy_rows=False)  # expert rows: successes
     dense = loss_config.dense_radius > 0

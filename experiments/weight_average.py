@@ -33,7 +33,7 @@ def main(argv=None) -> int:
 
     import jax
 
-    from gatac_jax import evaluate
+    from gatac_jax.training import evaluation
     from gatac_jax.jax_setup import enable_compilation_cache
     from gatac_jax.objects import library
     from gatac_jax.training import checkpoint
@@ -49,8 +49,8 @@ def main(argv=None) -> int:
         return 2
     average = jax.tree.map(lambda *leaves: sum(leaves) / len(leaves), *params)
     config = loaded[0][0]
-    evaluator = evaluate._evaluator(evaluator_key(config), library.object_set("ycb", None))
-    per_seed = np.stack([evaluator.run(average, args.episodes, evaluate.EVAL_SEED_BASE + s)["success"]
+    evaluator = evaluation.evaluator_for(evaluator_key(config), library.object_set("ycb", None))
+    per_seed = np.stack([evaluator.run(average, args.episodes, evaluation.EVAL_SEED_BASE + s)["success"]
                          for s in range(args.seeds)])  # (seeds, objects)
     result = {"run": str(args.run), "steps": steps, "per_seed_mean": per_seed.mean(axis=1).tolist(),
               "per_object": dict(zip(evaluator.names, per_seed.mean(axis=0).tolist())),

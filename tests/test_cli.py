@@ -2,7 +2,7 @@
 
 import pytest
 
-from gatac_jax import bench, evaluate, train
+from gatac_jax import bench, cli, evaluate, train
 
 
 @pytest.mark.parametrize("argv", [
@@ -66,7 +66,7 @@ def test_resume_keeps_the_config_a_run_was_written_with(monkeypatch, tmp_path, c
     assert older != TrainConfig()
     monkeypatch.setattr(checkpoint, "load_config", lambda run_dir: (older, {}, 3))
     trained = []
-    monkeypatch.setattr(train, "_train", lambda args, config, run_dir, progress: trained.append(config) or 0)
+    monkeypatch.setattr(train, "train_members", lambda members, **kwargs: trained.append(members[0].config) or 0)
     assert train.main(["--out", str(tmp_path), "--resume", "--updates", "9000", "--no-progress"]) == 0
     assert trained == [dataclasses.replace(older, updates=9000)]
     assert train.main(["--out", str(tmp_path), "--resume", "--tau", "0.5"]) == 2
@@ -139,10 +139,10 @@ def test_entry_points_reject_bad_arguments(main, argv, message, capsys):
 def test_train_rejects_non_finite_values_before_writing_anything(argv, message, tmp_path, monkeypatch, capsys):
     # inf --updates-per-episode used to raise OverflowError after <out>/config.json was written. Training is
     # stubbed out, so a value that gets through fails this test at once instead of starting a run.
-    def started(*args):
+    def started(*args, **kwargs):
         raise AssertionError("training started")
 
-    monkeypatch.setattr(train, "_train", started)
+    monkeypatch.setattr(train, "train_members", started)
     out = tmp_path / "run"
     with pytest.raises(SystemExit) as exc:
         train.main(argv + ["--out", str(out)])
@@ -178,10 +178,10 @@ def test_output_files_in_a_missing_folder_are_refused_before_any_work(tmp_path, 
 
 
 def test_train_refuses_an_out_that_is_a_file(tmp_path, monkeypatch, capsys):
-    def started(*args):
+    def started(*args, **kwargs):
         raise AssertionError("training started")
 
-    monkeypatch.setattr(train, "_train", started)
+    monkeypatch.setattr(train, "train_members", started)
     out = tmp_path / "notes.txt"
     out.write_text("mine\n")
     with pytest.raises(SystemExit) as exc:
@@ -231,7 +231,7 @@ def test_training_can_be_interrupted_even_when_started_with_sigint_ignored():
 
     previous = signal.signal(signal.SIGINT, signal.SIG_IGN)  # as a background job of a non-interactive shell
     try:
-        train.interruptible()
+        cli.interruptible()
         assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
     finally:
         signal.signal(signal.SIGINT, previous)

@@ -27,11 +27,13 @@ PREFIXES = {
     "gatac_jax.cli": "apps",
     "gatac_jax.train": "apps",
     "gatac_jax.evaluate": "apps",
+    "gatac_jax.sweep": "apps",
     "gatac_jax.bench": "apps",
     "gatac_jax.expert.__main__": "apps",
 }
 # The entry points share cli.py but never import one another.
-ENTRY_POINTS = {"gatac_jax.train", "gatac_jax.evaluate", "gatac_jax.bench", "gatac_jax.expert.__main__"}
+ENTRY_POINTS = {"gatac_jax.train", "gatac_jax.evaluate", "gatac_jax.bench", "gatac_jax.sweep",
+                "gatac_jax.expert.__main__"}
 # The learner sees observations and replay rows, not the simulator: of the layers below its own it may import
 # only these modules (the hand-frame geometry, the gripper's points, the env's action limits) and the base.
 LEARN_MAY_IMPORT = {"gatac_jax.sim.geometry", "gatac_jax.sim.gripper", "gatac_jax.config"}
@@ -104,10 +106,10 @@ def targets(name: str) -> set[str]:
 
 
 def test_the_parser_sees_every_kind_of_import():
-    # `from package import module` names the module; imports inside functions count (evaluate imports the
-    # trainer only there); a package's __init__ counts as a module.
+    # `from package import module` names the module; imports inside functions count (training/evaluation imports
+    # the trainer only there); a package's __init__ counts as a module.
     assert {"gatac_jax.sim.camera", "gatac_jax.sim.control"} <= targets("gatac_jax.env.grasp")
-    assert "gatac_jax.training.trainer" in targets("gatac_jax.evaluate")
+    assert "gatac_jax.training.trainer" in targets("gatac_jax.training.evaluation")
     assert "gatac_jax.jax_setup" in targets("gatac_jax.sim")
 
 

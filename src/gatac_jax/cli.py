@@ -11,6 +11,7 @@ import argparse
 import dataclasses
 import logging
 import os
+import signal
 import types
 import typing
 from collections.abc import Callable
@@ -57,15 +58,16 @@ def _or_none(kind: type) -> Callable[[str], Any]:
     return parse
 
 
-def add_config_options(parser: argparse.ArgumentParser, defaults: Any) -> None:
+def add_config_options(parser: argparse.ArgumentParser, defaults: Any, exclude: tuple[str, ...] = ()) -> None:
     """One option per field of the dataclass instance `defaults` that has a help (`metadata["help"]`, e.g.
     `training.config.option`): --field-name, typed from the field's annotation (bool: --x / --no-x; a tuple: one
     value per element; `T | None`: T or "none"), with the field's value in `defaults` in its help. An option not
-    given is absent from the parsed namespace, so `config_overrides` returns only what the command line set."""
+    given is absent from the parsed namespace, so `config_overrides` returns only what the command line set. The
+    fields named in `exclude` get no option (a caller that parses them its own way)."""
     hints = typing.get_type_hints(type(defaults))
     for field in dataclasses.fields(defaults):
         meta = field.metadata
-        if "help" not in meta:
+        if "help" not in meta or field.name in exclude:
             continue
         shown = meta.get("default_text", _shown(getattr(defaults, field.name)))
         kwargs: dict[str, Any] = {"dest": field.name, "default": argparse.SUPPRESS,
@@ -86,10 +88,10 @@ def add_config_options(parser: argparse.ArgumentParser, defaults: Any) -> None:
         parser.add_argument("--" + field.name.replace("_", "-"), **kwargs)
 
 
-def config_overrides(args: argparse.Namespace, defaults: Any) -> dict[str, Any]:
-    """The fields of `add_config_options(parser, defaults)` that the command line set, as field values."""
+def config_overrides(args: argparse.Namespace, defaults: Any, exclude: tuple[str, ...] = ()) -> dict[str, Any]:
+    """The fields of `add_config_options(parser, defaults, exclude)` that the command line set, as field values."""
     given = {f.name: getattr(args, f.name) for f in dataclasses.fields(defaults)
-             if "help" in f.metadata and hasattr(args, f.name)}
+             if "help" in f.metadata and f.name not in exclude and hasattr(args, f.name)}
     return {k: tuple(v) if isinstance(v, list) else v for k, v in given.items()}
 
 
@@ -99,3 +101,10 @@ def quiet_logging() -> None:
     logging.getLogger("gatac_jax").setLevel(logging.INFO)
     logging.getLogger("gatac_jax.objects").setLevel(logging.WARNING)
     logging.getLogger("absl").setLevel(logging.WARNING)
+
+
+def interruptible() -> None:
+    """Ctrl-C (SIGINT) stops a run between iterations even where the shell started it in the background: a
+    non-interactive shell starts background jobs with SIGINT ignored, and Python then never raises
+    KeyboardInterrupt, so `timeout -s INT` (experiments/gpu_variants.sh) or `kill -INT` had no effect."""
+    signal.signal(signal.SIGINT, signal.default_int_handler)

@@ -11,20 +11,16 @@ from __future__ import annotations
 
 import argparse
 import csv
-import dataclasses
-import functools
 import json
 import math
 import sys
 from pathlib import Path
 
-import numpy as np
 
 from gatac_jax.cli import ArgumentParser, output_file, quiet_logging
 from gatac_jax.jax_setup import enable_compilation_cache
+from gatac_jax.training.evaluation import ACTORS, evaluate_run
 
-EVAL_SEED_BASE = 123_456  # GA-DDPG's test-script seed; seed s of --seeds uses EVAL_SEED_BASE + s
-ACTORS = ("online", "target")  # --actor: which of the checkpoint's actor parameters act
 
 
 def parse_args(argv):
@@ -52,41 +48,6 @@ def parse_args(argv):
     if args.scale is not None and not (math.isfinite(args.scale) and args.scale > 0):
         p.error(f"--scale must be a positive finite number, got {args.scale}")
     return args
-
-
-@functools.lru_cache(maxsize=4)
-def _evaluator(config, objects):
-    """One PolicyEvaluator (and its compiled program) per distinct config and object set."""
-    from gatac_jax.training.trainer import PolicyEvaluator
-
-    return PolicyEvaluator(config, objects)
-
-
-def evaluate_run(run_dir: Path, step: int | None, objects, episodes: int, seeds: int,
-                 num_envs: int | None, actor: str = "online") -> dict:
-    """Gate-shaped results of one run: {objects: {name: {success, std, episodes}}, overall, overall_std, ...}.
-    `actor`: "online" evaluates the trained actor, "target" its Polyak-averaged target copy."""
-    from gatac_jax.training import checkpoint
-    from gatac_jax.training.trainer import evaluator_key, init_carry
-
-    if step is None:  # the latest readable checkpoint (an unreadable latest gives way to the one before, warned)
-        config, progress, step, carry = checkpoint.restore_latest(run_dir, init_carry)
-    else:
-        config, progress, step = checkpoint.load_config(run_dir, step)
-        carry = checkpoint.restore_carry(run_dir, init_carry(config), step)
-    if num_envs is not None:
-        config = dataclasses.replace(config, num_envs=num_envs)
-    # Runs that differ only in what cannot change the policy's program (seed, q, length...) share one.
-    evaluator = _evaluator(evaluator_key(config), objects)
-    params = carry.agent.actor_target if actor == "target" else carry.agent.actor_params
-    per_seed = np.stack([evaluator.run(params, episodes, EVAL_SEED_BASE + s)["success"]
-                         for s in range(seeds)])  # (seeds, K)
-    overall = per_seed.mean(axis=1)
-    return {"objects": {name: {"success": float(per_seed[:, i].mean()), "std": float(per_seed[:, i].std()),
-                               "episodes": episodes * seeds} for i, name in enumerate(evaluator.names)},
-            "overall": float(overall.mean()), "overall_std": float(overall.std()),
-            "checkpoint": str(run_dir), "step": step, "updates": progress.get("updates"), "algo": config.algo,
-            "q": config.q, "actor": actor}
 
 
 def table_rows(results: dict[str, dict]) -> tuple[list[str], list[list[str]]]:

@@ -32,8 +32,6 @@ def test_rotz_control_points_lie_on_the_finger_axis():
 def test_unknown_algorithm_is_rejected():
     with pytest.raises(ValueError, match="algo"):
         LossConfig(algo="sac")
-    with pytest.raises(ValueError, match="aux_weight"):
-        LossConfig(aux_weight=-1.0)
 
 
 @pytest.mark.parametrize("algo", ["bc", "tac"])
@@ -46,11 +44,11 @@ def test_aux_weight_scales_only_the_goal_terms(batch, algo):
                    next_groups=agent.batch_groups(config, batch, "next_"))
 
     def both(weight):
-        loss_config = LossConfig(algo=algo, aux_weight=weight)
-        actor = losses.actor_loss(state.actor_params, state.critic_params, grouped, key, HYPER, jnp.float32(1.0),
+        loss_config, hyper = LossConfig(algo=algo), HYPER._replace(aux_weight=jnp.float32(weight))
+        actor = losses.actor_loss(state.actor_params, state.critic_params, grouped, key, hyper, jnp.float32(1.0),
                                   loss_config, config.actor.apply, config.critic.apply)
         critic = losses.critic_loss(state.critic_params, state.critic_target, state.actor_params,
-                                    state.actor_target, grouped, key, HYPER, loss_config, config.actor.apply,
+                                    state.actor_target, grouped, key, hyper, loss_config, config.actor.apply,
                                     config.critic.apply)
         return actor, critic
 
@@ -117,13 +115,14 @@ def test_update_vmaps_over_q_and_matches_separate_runs(compiled, batch):
     config, update = compiled["tac"]
     state = agent.init(jax.random.PRNGKey(0), config, NUM_POINTS)
     qs = jnp.array([1.0, 2.0])
-    hyper = Hyper(q=qs, alpha=jnp.full(2, 0.05), lam=jnp.full(2, 0.5))
+    members = [Hyper(qs[i], jnp.asarray(0.05), jnp.asarray(0.5)) for i in range(2)]
+    hyper = jax.tree.map(lambda *values: jnp.stack([jnp.asarray(v, jnp.float32) for v in values]), *members)
     states = jax.tree.map(lambda x: jnp.stack([x, x]), state)
     keys = jax.random.split(jax.random.PRNGKey(3), 2)
     vmapped = jax.jit(jax.vmap(lambda s, k, h: agent.update(config, s, batch, k, h)))
     pop, pop_metrics = vmapped(states, keys, hyper)
     for i in range(2):
-        single, metrics = update(state, batch, keys[i], Hyper(qs[i], jnp.asarray(0.05), jnp.asarray(0.5)))
+        single, metrics = update(state, batch, keys[i], members[i])
         np.testing.assert_allclose(pop_metrics["actor_loss"][i], metrics["actor_loss"], rtol=2e-4)
         for a, b in zip(jax.tree.leaves(single.actor_params), jax.tree.leaves(pop.actor_params)):
             np.testing.assert_allclose(b[i], a, rtol=2e-4, atol=1e-6)
@@ -195,14 +194,14 @@ def test_stored_grouping_round_trips_through_replay_and_gives_the_same_update(co
 
 @pytest.mark.parametrize("tau, interval", [(1e-4, 3000), (0.25, 4)])
 def test_targets_follow_at_tau_and_the_q2_head_is_copied_every_interval(tau, interval):
-    config = agent.AgentConfig(tau=tau, hard_update_interval=interval)
+    config = agent.AgentConfig(hard_update_interval=interval)
     zeros, ones = {"kernel": jnp.zeros(3)}, {"kernel": jnp.ones(3)}
     state = agent.TrainState(actor_params=None, critic_params=None, actor_target={"params": {"mean": zeros}},
                              critic_target={"params": {"q1_0": zeros, "q2_0": zeros}}, actor_opt=None,
                              critic_opt=None, step=jnp.zeros((), jnp.int32))
     for step, copied in ((interval - 1, False), (interval, True)):
         actor, critic = agent.update_targets(config, state, {"params": {"mean": ones}},
-                                              {"params": {"q1_0": ones, "q2_0": ones}}, jnp.asarray(step))
+                                              {"params": {"q1_0": ones, "q2_0": ones}}, jnp.asarray(step), tau)
         np.testing.assert_allclose(actor["params"]["mean"]["kernel"], tau)  # t + tau (o - t), t = 0, o = 1
         np.testing.assert_allclose(critic["params"]["q1_0"]["kernel"], tau)
         np.testing.assert_allclose(critic["params"]["q2_0"]["kernel"], 1.0 if copied else 0.0)
@@ -212,10 +211,10 @@ def test_targets_follow_at_tau_and_the_q2_head_is_copied_every_interval(tau, int
 def test_adams_steps_follow_the_lr_schedule(schedule):
     # Under a constant gradient Adam's bias-corrected step is the learning rate itself, so the parameters' change
     # per update reads the schedule off the optimiser as the update step runs it.
-    config = agent.AgentConfig(encoder_lr=1e-2, head_lr=4e-3, lr_schedule=schedule, total_updates=8)
+    config = agent.AgentConfig(lr_schedule=schedule, total_updates=8)
     params = {"params": {"encoder": {"w": jnp.zeros(2)}, "mean": {"w": jnp.zeros(2)}}}
     grads = jax.tree.map(jnp.ones_like, params)
-    opt = agent.optimizer(config)
+    opt = agent.optimizer(config, HYPER._replace(encoder_lr=jnp.float32(1e-2), head_lr=jnp.float32(4e-3)))
     state = opt.init(params)
     steps = []
     for _ in range(9):

@@ -169,8 +169,8 @@ EPS = np.asarray(jax.random.normal(KEY, (B, 6)), np.float64)  # the noise each l
 
 def _actor_loss(setup, algo, hyper, apply_rl, aux_weight=0.3):
     batch, _, nets = setup
-    return losses.actor_loss(nets["actor"], nets["critic"], batch, KEY, hyper, jnp.float32(apply_rl),
-                             LossConfig(algo=algo, aux_weight=aux_weight), actor_apply, critic_apply)
+    return losses.actor_loss(nets["actor"], nets["critic"], batch, KEY, hyper._replace(aux_weight=aux_weight),
+                             jnp.float32(apply_rl), LossConfig(algo=algo), actor_apply, critic_apply)
 
 
 def np_bc_and_aux(np_batch, mean, goal_pred):
@@ -251,8 +251,8 @@ def test_critic_loss_td_target_and_aux_match_numpy(setup, algo, entropy_in_targe
     `entropy_in_target`); min Q'(s', tanh(mean'(s')) + noise) with the target actor (ddpg). Target heads read the
     online encoder. bc: w * aux only."""
     batch, np_batch, nets = setup
-    config = LossConfig(algo=algo, aux_weight=0.3, entropy_in_target=entropy_in_target)
-    hyper = Hyper(q=jnp.float32(1.5), alpha=jnp.float32(0.5), lam=jnp.float32(0.6))
+    config = LossConfig(algo=algo, entropy_in_target=entropy_in_target)
+    hyper = Hyper(q=jnp.float32(1.5), alpha=jnp.float32(0.5), lam=jnp.float32(0.6), aux_weight=0.3)
     loss, metrics = losses.critic_loss(nets["critic"], nets["critic_target"], nets["actor"], nets["actor_target"],
                                        batch, KEY, hyper, config, actor_apply, critic_apply)
     goal_pred = np.asarray(nets["critic"]["params"]["goal"], np.float64)

@@ -4,10 +4,12 @@ import dataclasses
 import math
 
 import jax.numpy as jnp
+import numpy as np
 import pytest
 
-from gatac_jax.training.config import TrainConfig, with_preset
+from gatac_jax.training.config import HYPER_FIELDS, TrainConfig, with_preset
 from gatac_jax.training.episodes import last_policy_step
+from gatac_jax.training.trainer import run_key
 
 
 def test_presets_and_derived_counts():
@@ -22,12 +24,17 @@ def test_presets_and_derived_counts():
         with_preset("tpu")
 
 
-def test_learning_rates_and_aux_weight_reach_the_agent():
-    cpu, paper = with_preset("cpu").agent_config(), with_preset("paper").agent_config()
-    assert (cpu.encoder_lr, cpu.head_lr, cpu.loss.aux_weight) == (3e-3, 9e-4, 0.1)
-    assert (paper.encoder_lr, paper.head_lr, paper.loss.aux_weight) == (1e-3, 3e-4, 1.0)  # GA-DDPG's
-    mine = with_preset("cpu", aux_weight=0.5, encoder_lr=1e-4, algo="ddpg").agent_config()
-    assert (mine.encoder_lr, mine.loss.aux_weight, mine.loss.algo) == (1e-4, 0.5, "ddpg")
+def test_learning_rates_and_aux_weight_reach_the_traced_hyper_parameters():
+    cpu, paper = with_preset("cpu").hyper(), with_preset("paper").hyper()
+    close = lambda a, b: np.testing.assert_allclose(np.asarray(a, np.float64), b, rtol=1e-6)  # noqa: E731
+    close((cpu.encoder_lr, cpu.head_lr, cpu.aux_weight, cpu.tau), (3e-3, 9e-4, 0.1, 5e-3))
+    close((paper.encoder_lr, paper.head_lr, paper.aux_weight, paper.tau), (1e-3, 3e-4, 1.0, 1e-4))  # GA-DDPG's
+    mine = with_preset("cpu", aux_weight=0.5, encoder_lr=1e-4, explore_noise=0.2, dagger_prob=0.3, algo="ddpg")
+    close((mine.hyper().encoder_lr, mine.hyper().aux_weight, mine.hyper().explore_noise, mine.hyper().dagger_prob),
+          (1e-4, 0.5, 0.2, 0.3))
+    assert mine.hyper()._fields == HYPER_FIELDS and all(np.shape(v) == () for v in mine.hyper())
+    # None of them reaches the static configuration, so runs that differ in them share one compiled program.
+    assert run_key(mine) == run_key(with_preset("cpu", algo="ddpg", seed=3, schedule_seed=4))
     with pytest.raises(ValueError, match="aux-weight"):
         with_preset("cpu", aux_weight=-0.1)
     with pytest.raises(ValueError, match="lr"):
@@ -132,12 +139,12 @@ def test_max_std_reaches_the_actor_and_older_runs_keep_tacs_bound():
 
 def test_critic_defaults_are_the_short_runs_and_older_runs_keep_ga_ddpgs():
     cpu, paper = with_preset("cpu").agent_config(), with_preset("paper").agent_config()
-    assert (cpu.tau, cpu.hard_update_interval) == (5e-3, 200)  # the cpu preset's short run
-    assert (paper.tau, paper.hard_update_interval) == (1e-4, 3000)  # GA-DDPG's, at its length
+    assert (with_preset("cpu").tau, cpu.hard_update_interval) == (5e-3, 200)  # the cpu preset's short run
+    assert (with_preset("paper").tau, paper.hard_update_interval) == (1e-4, 3000)  # GA-DDPG's, at its length
     assert cpu.critic_init_scale == paper.critic_init_scale == 3e-3
     assert not cpu.loss.entropy_in_target
     mine = with_preset("cpu", tau=2e-3, hard_update_interval=250)
-    assert (mine.agent_config().tau, mine.agent_config().hard_update_interval) == (2e-3, 250)
+    assert (float(mine.hyper().tau), mine.agent_config().hard_update_interval) == (np.float32(2e-3), 250)
     changed = ("tau", "hard_update_interval", "critic_init_scale", "entropy_in_target")
     older = TrainConfig.from_dict({k: v for k, v in mine.to_dict().items() if k not in changed})
     assert (older.tau, older.hard_update_interval) == (1e-4, 3000)  # GA-DDPG's, which every earlier run used
@@ -180,7 +187,7 @@ def test_eval_objects_from_a_mesh_path_use_the_runs_scale(tmp_path, monkeypatch)
     # (and their grasps) is stubbed out; only the eval set is imported, into a fresh cache.
     import trimesh
 
-    from gatac_jax import train
+    from gatac_jax.training import loop
     from gatac_jax.objects import library
 
     monkeypatch.setenv("GATAC_JAX_CACHE", str(tmp_path / "cache"))
@@ -188,20 +195,22 @@ def test_eval_objects_from_a_mesh_path_use_the_runs_scale(tmp_path, monkeypatch)
     mesh = tmp_path / "mug.obj"
     trimesh.creation.box(extents=[50.0, 60.0, 80.0]).export(str(mesh))  # mm
     config = with_preset("cpu", objects="ycb", eval_objects=str(mesh), scale=0.001)
-    lib, eval_objects = train.load_objects(config)
+    lib, eval_objects = loop.load_objects(config)
     assert lib == "training objects" and [o.name for o in eval_objects] == ["mug"]
 
 
 def test_runs_that_differ_only_in_traced_or_schedule_fields_share_one_program_key():
-    # The key of `train.trainer_for` and of evaluate's evaluator: a q sweep, another seed or a longer run must reuse
+    # The key of `loop.trainer_for` and of evaluate's evaluator: a q sweep, another seed or a longer run must reuse
     # the traced and compiled iteration; anything static must not.
     from gatac_jax.training.trainer import evaluator_key, run_key
 
     base = with_preset("cpu")
-    same = dataclasses.replace(base, seed=3, q=1.8, alpha=1e38, lam=0.5, updates=7, eval_episodes=2,
-                               checkpoint_every=9)
+    same = dataclasses.replace(base, seed=3, schedule_seed=5, q=1.8, alpha=1e38, lam=0.5, tau=0.5, aux_weight=2.0,
+                               encoder_lr=1e-5, head_lr=1e-5, explore_noise=0.3, dagger_prob=0.1, updates=7,
+                               eval_episodes=2, checkpoint_every=9)
     assert run_key(same) == run_key(base)
-    for static in ({"num_envs": base.num_envs + 1}, {"algo": "ddpg"}, {"batch_size": 8}, {"tau": 0.5}):
+    for static in ({"num_envs": base.num_envs + 1}, {"algo": "ddpg"}, {"batch_size": 8},
+                   {"hard_update_interval": 7}, {"expert_ratio": 0.3}):
         assert run_key(dataclasses.replace(base, **static)) != run_key(base), static
     # A cosine schedule ends at the run's last update, so there the length is part of the program.
     cosine = dataclasses.replace(base, lr_schedule="cosine")

@@ -13,9 +13,9 @@ import numpy as np
 import pytest
 
 from gatac_jax import evaluate, train
-from gatac_jax.training import checkpoint
+from gatac_jax.training import checkpoint, evaluation, loop
 from gatac_jax.training.config import TrainConfig
-from gatac_jax.training.trainer import init_carry, run_key
+from gatac_jax.training.trainer import init_carry, run_key, schedule_key
 
 # 3 training shapes (the 4th has no grasp), 4 envs, an 8x8 camera, 6 policy steps: one iteration is ~1 s.
 TINY = ["--objects", "train", "--object-count", "4", "--num-envs", "4", "--camera", "8x8", "--horizon", "6",
@@ -85,7 +85,7 @@ def test_rows_that_act_nan_stay_out_of_the_replay(runs):
     # online buffer (one of them would turn every parameter into NaN at its first update). Without the filter every
     # row gets in. The iteration is the runs' own, already compiled.
     config, _, step = checkpoint.load_config(runs["straight"])
-    trainer = train.trainer_for(run_key(config))
+    trainer = loop.trainer_for(run_key(config))
     trained = checkpoint.restore_carry(runs["straight"], init_carry(config), step)
     nan_actor = jax.tree.map(lambda x: jnp.full_like(x, jnp.nan), trained.agent.actor_params)
     before = int(trained.online_buffer.size)
@@ -94,7 +94,8 @@ def test_rows_that_act_nan_stay_out_of_the_replay(runs):
     for seed in range(20):
         carry = dataclasses.replace(trained, key=jax.random.PRNGKey(seed),
                                     agent=dataclasses.replace(trained.agent, actor_params=nan_actor))
-        carry, metrics = trainer.iteration(jax.tree.map(jnp.copy, carry), config.hyper())
+        kinds = schedule_key(dataclasses.replace(config, seed=seed))
+        carry, metrics = trainer.iteration(jax.tree.map(jnp.copy, carry), config.hyper(), kinds)
         added = int(carry.online_buffer.size) - before
         if float(metrics["expert_iteration"]) == 0.0 and added < float(metrics["transitions"]):
             break
@@ -186,7 +187,7 @@ def test_evaluate_actor_target_runs_the_polyak_average(runs, monkeypatch):
             seen.append(params)
             return {"success": np.zeros(2)}
 
-    monkeypatch.setattr(evaluate, "_evaluator", lambda config, objects: Recorder())
+    monkeypatch.setattr(evaluation, "evaluator_for", lambda config, objects: Recorder())
     for actor in ("online", "target"):
         assert evaluate.evaluate_run(runs["straight"], None, (), 1, 1, None, actor)["actor"] == actor
     online, target = (jax.tree.leaves(p) for p in seen)

@@ -2,13 +2,14 @@
 
 Optimisers follow GA-DDPG (`ga_ddpg.md` §5.5): the PointNet encoders use Adam at 1e-3 decayed x0.3 at
 8k/16k/30k/50k/70k/90k updates; the MLP heads use Adam(W) at 3e-4 (eps 1e-5, weight decay 1e-5) decayed x0.5 at
-20k/40k/60k/80k, the critic heads with gradient-norm clipping at 0.5 (the rates are `AgentConfig`'s defaults and
-the paper preset's; the cpu preset starts at 3x both, see `TrainConfig.aux_weight`); `AgentConfig.lr_schedule`
-"cosine" replaces the step decays with a cosine decay to 0 over the run. GA-DDPG never steps the critic
+20k/40k/60k/80k, the critic heads with gradient-norm clipping at 0.5 (the rates are `Hyper`'s defaults and the
+paper preset's; the cpu preset starts at 3x both, see `TrainConfig.aux_weight`); `AgentConfig.lr_schedule`
+"cosine" replaces the step decays with a cosine decay to 0 over the run. The rates and tau are traced
+(`losses.Hyper`): the schedules' shapes are static, their scale is an argument of the update. GA-DDPG never steps the critic
 encoder's schedule, a bug; here both encoders decay. Targets: the actor heads and the critic's Q1 and goal heads are
 Polyak-averaged with tau every update; the Q2 head is copied every `hard_update_interval` updates (GA-DDPG's
-half-soft / half-hard scheme, with 1e-4 and 3000: `AgentConfig`'s defaults; the cpu preset's run is 12x shorter
-and uses 5e-3 and 200). Encoders have no targets.
+half-soft / half-hard scheme, with 1e-4 and 3000: `Hyper`'s and `AgentConfig`'s defaults; the cpu preset's run is
+12x shorter and uses 5e-3 and 200). Encoders have no targets.
 """
 
 from __future__ import annotations
@@ -35,10 +36,7 @@ LR_SCHEDULES = ("ga-ddpg", "cosine")
 class AgentConfig:
     preset: str = "cpu"
     loss: LossConfig = LossConfig()
-    tau: float = 1e-4
     hard_update_interval: int = 3000
-    encoder_lr: float = 1e-3
-    head_lr: float = 3e-4
     critic_grad_clip: float = 0.5
     normalise: bool = False  # scale-free encoder inputs (`PointNetConfig.normalise`)
     augment: str = "none"  # mirror augmentation of every batch (`augment.MODES`)
@@ -96,25 +94,30 @@ class TrainState:
     step: jax.Array
 
 
-def learning_rates(config: AgentConfig) -> tuple[optax.Schedule, optax.Schedule]:
-    """The learning-rate schedules (update count -> rate) of the encoders and of the MLP heads.
+def learning_rates(config: AgentConfig, encoder_lr: jax.Array | float = 1.0,
+                   head_lr: jax.Array | float = 1.0) -> tuple[optax.Schedule, optax.Schedule]:
+    """The learning-rate schedules (update count -> rate) of the encoders and of the MLP heads, starting at
+    `encoder_lr` and `head_lr` (traced values are fine: the schedule's shape is static, its scale is not).
 
     `config.lr_schedule` "ga-ddpg": GA-DDPG's step decays, the encoders' rate x0.3 at 8k, 16k, 30k, 50k, 70k and 90k
     updates, the heads' x0.5 at 20k, 40k, 60k and 80k; "cosine": both from their rate to 0 over
     `config.total_updates`.
     """
     if config.lr_schedule == "cosine":
-        return (optax.cosine_decay_schedule(config.encoder_lr, config.total_updates),
-                optax.cosine_decay_schedule(config.head_lr, config.total_updates))
-    return (optax.piecewise_constant_schedule(config.encoder_lr,
-                                              {b: 0.3 for b in (8_000, 16_000, 30_000, 50_000, 70_000, 90_000)}),
-            optax.piecewise_constant_schedule(config.head_lr, {b: 0.5 for b in (20_000, 40_000, 60_000, 80_000)}))
+        encoder_shape = head_shape = optax.cosine_decay_schedule(1.0, config.total_updates)
+    else:
+        encoder_shape = optax.piecewise_constant_schedule(1.0, {b: 0.3 for b in (8_000, 16_000, 30_000, 50_000,
+                                                                                   70_000, 90_000)})
+        head_shape = optax.piecewise_constant_schedule(1.0, {b: 0.5 for b in (20_000, 40_000, 60_000, 80_000)})
+    return (lambda count: encoder_lr * encoder_shape(count)), (lambda count: head_lr * head_shape(count))
 
 
-def optimizer(config: AgentConfig, clip: float | None = None) -> optax.GradientTransformation:
-    """The optimiser of one network (see the module docstring and `learning_rates`); `clip`: global gradient-norm
-    clip of its heads."""
-    encoder_lr, head_lr = learning_rates(config)
+def optimizer(config: AgentConfig, hyper: Hyper | None = None, clip: float | None = None) -> optax.GradientTransformation:
+    """The optimiser of one network (see the module docstring and `learning_rates`) at `hyper`'s rates; `clip`:
+    global gradient-norm clip of its heads. Without `hyper` (to `init` a state, which does not depend on the
+    rates) the rates are 1."""
+    rates = (hyper.encoder_lr, hyper.head_lr) if hyper is not None else ()
+    encoder_lr, head_lr = learning_rates(config, *rates)
     head = optax.adamw(head_lr, eps=1e-5, weight_decay=1e-5)
     if clip is not None:
         head = optax.chain(optax.clip_by_global_norm(clip), head)
@@ -140,17 +143,17 @@ def init(key: jax.Array, config: AgentConfig, num_points: int) -> TrainState:
         actor_target=actor_params,
         critic_target=critic_params,
         actor_opt=optimizer(config).init(actor_params),
-        critic_opt=optimizer(config, config.critic_grad_clip).init(critic_params),
+        critic_opt=optimizer(config, clip=config.critic_grad_clip).init(critic_params),
         step=jnp.zeros((), jnp.int32),
     )
 
 
-def update_targets(config: AgentConfig, state: TrainState, actor_params, critic_params, step):
+def update_targets(config: AgentConfig, state: TrainState, actor_params, critic_params, step, tau):
     """The targets after update `step`: the actor's and the critic's Polyak-averaged toward the new parameters at
-    `config.tau`, and the critic's Q2 head copied outright every `config.hard_update_interval` updates. Returns
+    rate `tau` (() traced or a float), and the critic's Q2 head copied outright every `config.hard_update_interval` updates. Returns
     (actor_target, critic_target)."""
     def soft(target, online):
-        return jax.tree.map(lambda t, o: t + config.tau * (o - t), target, online)
+        return jax.tree.map(lambda t, o: t + tau * (o - t), target, online)
 
     actor_target = soft(state.actor_target, actor_params)
     critic_target = soft(state.critic_target, critic_params)
@@ -202,12 +205,12 @@ def update(config: AgentConfig, state: TrainState, batch: dict[str, jax.Array], 
         state.actor_params, state.critic_params, batch, k_actor, hyper, apply_rl, config.loss, actor_apply,
         critic_apply)
 
-    c_updates, critic_opt = optimizer(config, config.critic_grad_clip).update(
+    c_updates, critic_opt = optimizer(config, hyper, config.critic_grad_clip).update(
         c_grads, state.critic_opt, state.critic_params)
-    a_updates, actor_opt = optimizer(config).update(a_grads, state.actor_opt, state.actor_params)
+    a_updates, actor_opt = optimizer(config, hyper).update(a_grads, state.actor_opt, state.actor_params)
     critic_params = optax.apply_updates(state.critic_params, c_updates)
     actor_params = optax.apply_updates(state.actor_params, a_updates)
-    actor_target, critic_target = update_targets(config, state, actor_params, critic_params, step)
+    actor_target, critic_target = update_targets(config, state, actor_params, critic_params, step, hyper.tau)
     metrics = {"critic_loss": c_loss, "actor_loss": a_loss, **c_metrics, **a_metrics,
                "critic_grad_norm": optax.tree.norm(c_grads), "actor_grad_norm": optax.tree.norm(a_grads)}
     return TrainState(actor_params, critic_params, actor_target, critic_target, actor_opt, critic_opt, step), metrics

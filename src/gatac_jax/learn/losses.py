@@ -6,9 +6,9 @@
 - `tac`:  GA-TAC. The RL term becomes alpha*LNQ(s, a~) - min Q(s, a~) on a reparameterised sample a~, and the target
           y = r + gamma (1-d) [min Q'(s', a~') - alpha*LNQ(s', a~')] with a~' ~ pi(.|s') (`tac.md` §6.3), or without
           the entropy term (`LossConfig.entropy_in_target`, the paper's Eq. (7) as printed).
-q, alpha and lam are traced arrays (`Hyper`), so the update vmaps over a population; the algorithm is static.
-The RL term of the actor is applied every `policy_delay`-th update (TD3); BC and aux every update. The goal-aux
-weight w is `LossConfig.aux_weight` (GA-DDPG: 1).
+q, alpha, lam and the goal-aux weight w (GA-DDPG: 1) are traced arrays (`Hyper`), so the update vmaps over a
+population; the algorithm is static. The RL term of the actor is applied every `policy_delay`-th update (TD3); BC
+and aux every update.
 
 Batch layout (leading axis B): points (B, N, 3) hand-frame m, valid (B, N), remaining (B,), action (B, 6),
 expert_action (B, 6), goal (B, 7), reward (B,), terminal (B,), expert (B,) bool (the row has an expert label),
@@ -38,11 +38,21 @@ ALGOS: tuple[str, ...] = get_args(Algorithm)  # BC, GA-DDPG, GA-TAC: the one lis
 
 
 class Hyper(NamedTuple):
-    """Hyper-parameters that may differ across a vmapped population: arrays of shape ()."""
+    """Hyper-parameters that may differ across a vmapped population: arrays of shape () (a population's: (M,)).
+
+    They enter the compiled programs as arguments, not constants, so a population over any of them shares one
+    program (`training.trainer.population_iteration`). A run's values come from `TrainConfig.hyper()`; the defaults
+    here are GA-DDPG's, for the learn layer's own callers (tests, benchmarks)."""
 
     q: jax.Array  # entropic index (tac)
     alpha: jax.Array  # entropy weight (tac)
     lam: jax.Array  # BC weight; the RL term gets 1 - lam
+    aux_weight: jax.Array | float = 1.0  # weight of the goal-auxiliary losses (actor and critic)
+    tau: jax.Array | float = 1e-4  # Polyak rate of the targets (`agent.update_targets`)
+    encoder_lr: jax.Array | float = 1e-3  # the encoders' Adam rate before its schedule (`agent.learning_rates`)
+    head_lr: jax.Array | float = 3e-4  # the MLP heads' AdamW rate before its schedule
+    explore_noise: jax.Array | float = 0.1  # ddpg's exploration std, a fraction of each action limit
+    dagger_prob: jax.Array | float = 0.5  # probability that a policy step in the DAgger window is labelled
 
 
 @dataclasses.dataclass(frozen=True)
@@ -52,9 +62,6 @@ class LossConfig:
     target_noise: float = 0.1  # ddpg target smoothing std, as a fraction of each action limit
     target_noise_clip: float = 0.25  # ... clipped at this fraction
     policy_delay: int = 2
-    # Weight of the goal-auxiliary losses (actor and critic). GA-DDPG's is 1; the cpu preset's small encoder learns
-    # the BC target faster with 0.1 (`TrainConfig.aux_weight` says what was measured).
-    aux_weight: float = 1.0
     # Goal-aux losses blind to the grasp's half turn about its approach axis (the same grip with the fingers
     # swapped, which the grasp sets hold both of): the lower of the two point-matching distances. A change beyond
     # GA-DDPG, whose regression averages the two when the expert's choice between them is not visible.
@@ -87,8 +94,6 @@ class LossConfig:
     def __post_init__(self):
         if self.algo not in ALGOS:
             raise ValueError(f"algo must be one of {', '.join(ALGOS)}; got {self.algo!r}")
-        if self.aux_weight < 0:
-            raise ValueError(f"aux_weight must be >= 0, got {self.aux_weight}")
         if self.goal_set_margin < 0:
             raise ValueError(f"goal_set_margin must be >= 0, got {self.goal_set_margin}")
         if self.dense_radius < 0 or self.dense_weight < 0:
@@ -264,7 +269,7 @@ def critic_loss(critic_params, critic_target, actor_params, actor_target, batch,
     q1, q2, goal_pred = critic_apply(critic_params, *_obs(batch), batch["action"], groups=groups)
     aux = goal_aux_loss(goal_pred, batch, config)
     metrics = {"critic_aux": aux, "q1": jnp.mean(q1)}
-    aux = config.aux_weight * aux
+    aux = hyper.aux_weight * aux
     if config.algo == "bc":
         return aux, metrics
 
@@ -315,7 +320,7 @@ def actor_loss(actor_params, critic_params, batch, key, hyper: Hyper, apply_rl: 
                         batch["expert"])
     aux = goal_aux_loss(goal_pred, batch, config)
     metrics = {"bc": bc, "actor_aux": aux, "log_std": jnp.mean(log_std)}
-    aux = config.aux_weight * aux
+    aux = hyper.aux_weight * aux
     if config.dense_radius > 0:
         metrics.update(dense_match=dense_match, dense_score=dense_score)
         aux = aux + config.dense_weight * (dense_match + DENSE_SCORE_WEIGHT * dense_score)

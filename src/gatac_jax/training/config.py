@@ -6,8 +6,10 @@ beyond GA-DDPG that the measurements of docs/results.md put in: scale-free encod
 action head and a dense grasp head (`TrainConfig.normalise`, `goal_conditioned`, `dense_radius`), Q output layers
 that start near 0 (`critic_init_scale`) and, for GA-TAC, a reward-only critic target and a bounded policy std
 (`entropy_in_target`, `max_std`). Everything here is static (shapes,
-counts, switches) except q, alpha and lam, which enter the compiled program as traced arrays (`losses.Hyper`), so
-a q sweep reuses one compile.
+counts, switches) except the fields of `losses.Hyper` (`HYPER_FIELDS`: q, alpha, lam, the goal-aux weight, the
+learning rates, tau, ddpg's exploration noise and the DAgger probability), which enter the compiled programs as
+traced arrays (`TrainConfig.hyper`), and the seeds, which enter as PRNG keys: a population over any of them
+(`python -m gatac_jax.sweep`) shares one compile.
 """
 
 from __future__ import annotations
@@ -65,6 +67,9 @@ PRESET_DEFAULTS: dict[str, dict[str, Any]] = {
               "updates": 80_000, "store_groups": False, **GA_DDPG},
 }
 
+# The fields that are traced (`losses.Hyper`, every one a TrainConfig field of the same name).
+HYPER_FIELDS: tuple[str, ...] = Hyper._fields
+
 # Fields that may change when a run is resumed; every other field must match the checkpoint's.
 RESUMABLE_CHANGES = ("updates", "eval_every", "eval_episodes", "checkpoint_every")
 
@@ -78,7 +83,7 @@ FIELDS_ADDED_LATER: dict[str, Any] = {"trigger_z": [0.06, 0.11], "normalise": Fa
                                        "dense_context": False, "dense_moments": False, "max_std": None,
                                        "tau": 1e-4, "hard_update_interval": 3000,
                                        "entropy_in_target": True, "critic_init_scale": None,
-                                       "lr_schedule": "ga-ddpg"}
+                                       "lr_schedule": "ga-ddpg", "schedule_seed": None}
 
 
 def option(default: Any, help: str, **cli: Any) -> Any:
@@ -169,6 +174,11 @@ class TrainConfig:
     dense_moments: bool = option(False, "the dense head also reads the mean and covariance of its ball's points "
                                         "(needs --dense-radius; `Actor.dense_moments`)")
     seed: int = option(0, "PRNG seed")
+    # A population (`python -m gatac_jax.sweep`) shares one schedule, so that the kind of every iteration is the same
+    # for all its members and its branches stay real conditionals under vmap; its members record it, and a solo
+    # run with the same --schedule-seed repeats one of them exactly.
+    schedule_seed: int | None = option(None, "seed of the draw of each iteration's kind, expert or policy "
+                                             "(none: --seed)")
     preset: str = option("cpu", "cpu (small encoder, sized for 2 cores) or paper (GA-DDPG's sizes, for a GPU); "
                                 "sets the defaults shown here", choices=tuple(PRESET_DEFAULTS), default_text="cpu")
     objects: str = option("train", "train (procedural shapes), ycb, or a mesh file / folder (needs --scale)")
@@ -329,25 +339,30 @@ class TrainConfig:
                          trigger_z_range=tuple(self.trigger_z))
 
     def agent_config(self) -> AgentConfig:
-        return AgentConfig(preset=self.preset, loss=LossConfig(algo=self.algo, aux_weight=self.aux_weight,
-                                                               aux_symmetric=self.aux_symmetric,
+        return AgentConfig(preset=self.preset, loss=LossConfig(algo=self.algo, aux_symmetric=self.aux_symmetric,
                                                                aux_on_policy_rows=self.policy_goals == "nearest",
                                                                goal_set_margin=self.goal_set_margin,
                                                                teacher_forcing=self.teacher_forcing,
                                                                dense_radius=self.dense_radius,
                                                                dense_weight=self.dense_weight,
                                                                entropy_in_target=self.entropy_in_target),
-                           encoder_lr=self.encoder_lr, head_lr=self.head_lr, normalise=self.normalise,
+                           normalise=self.normalise,
                            augment=self.augment, goal_conditioned=self.goal_conditioned,
                            dense_context=self.dense_context, dense_moments=self.dense_moments,
-                           max_std=self.max_std, tau=self.tau, hard_update_interval=self.hard_update_interval,
+                           max_std=self.max_std, hard_update_interval=self.hard_update_interval,
                            critic_init_scale=self.critic_init_scale, lr_schedule=self.lr_schedule,
                            total_updates=self.updates_in_run)
 
     def hyper(self) -> Hyper:
+        """The traced hyper-parameters of the run, arrays of shape () float32 (`HYPER_FIELDS`)."""
         import jax.numpy as jnp
 
-        return Hyper(q=jnp.float32(self.q), alpha=jnp.float32(self.alpha), lam=jnp.float32(self.lam))
+        return Hyper(**{name: jnp.float32(getattr(self, name)) for name in HYPER_FIELDS})
+
+    @property
+    def schedule_key_seed(self) -> int:
+        """The seed of the iteration-kind schedule (`schedule_seed`, or the run's seed)."""
+        return self.seed if self.schedule_seed is None else self.schedule_seed
 
     # ------------------------------------------------------------ round trips
     def to_dict(self) -> dict[str, Any]:

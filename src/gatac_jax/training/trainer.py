@@ -1,10 +1,18 @@
-"""The compiled training iteration and the policy evaluation, built once per TrainConfig.
+"""The training iteration as pure functions, its compiled programs, and the policy evaluation, built once per
+TrainConfig.
 
-`Trainer.iteration(carry, hyper) -> (carry, metrics)` is one jitted program: draw the iteration's kind (expert with
-probability `expert_ratio`, forced during warm-up), roll out one episode in each of `num_envs` envs
+`iteration(trainer, carry, hyper, schedule_key) -> (carry, metrics)` is one pure step of a run, which
+`Trainer.iteration` compiles: draw the iteration's kind (`iteration_kind`: expert with probability
+`expert_ratio`, forced during warm-up, from the run's schedule key and the iteration count), roll out one episode in each of `num_envs` envs
 (`episodes.training_episodes`), write the transitions to the expert or the online buffer, then run
 `updates_per_iteration` updates (`lax.scan` over `agent.update` on GA-DDPG's half-and-half batches). Nothing
-returns to the host inside an iteration; the host loop (`train.py`) only logs, checkpoints and evaluates.
+returns to the host inside an iteration; the host loop (`training/loop.py`) only logs, checkpoints and evaluates.
+
+`population_iteration` is the same step for a population of members (carries and `Hyper` stacked on a leading
+axis M, `jax.vmap` over them) that share one schedule key: every member runs the same kind of iteration, so the
+expert / policy and warm-up branches stay real conditionals instead of becoming selects of both. Members that
+share a schedule key can also take turns through `iteration`, one program for all of them and each exactly its
+solo run (`training/loop.py`).
 
 `Carry` holds everything a run needs to continue exactly: agent parameters, optimiser states and targets, both
 replay buffers, the PRNG key and the iteration count.
@@ -28,7 +36,7 @@ from gatac_jax.learn import agent, losses, replay
 from gatac_jax.learn.losses import Hyper
 from gatac_jax.learn.pointnet2 import PRESETS
 from gatac_jax.training import episodes
-from gatac_jax.training.config import TrainConfig
+from gatac_jax.training.config import HYPER_FIELDS, TrainConfig
 
 
 @jax.tree_util.register_dataclass
@@ -48,14 +56,17 @@ def finite_rows(rows: dict[str, jax.Array]) -> jax.Array:
     return jnp.all(jnp.stack(ok), axis=0)
 
 
-def make_act(config: TrainConfig, actor_params: Any, deterministic: bool) -> episodes.ActFn:
+def make_act(config: TrainConfig, actor_params: Any, deterministic: bool,
+             explore_noise: jax.Array | float | None = None) -> episodes.ActFn:
     """The acting policy: tanh(mean) when deterministic (evaluation); else a sample from pi (tac), tanh(mean)
-    plus clipped Gaussian noise (ddpg), or tanh(mean) (bc, or any algorithm with `config.explore` off: its
+    plus clipped Gaussian noise of std `explore_noise` (ddpg; default `config.explore_noise`), or tanh(mean) (bc,
+    or any algorithm with `config.explore` off: its
     exploration is then the expert's DART and DAgger). ddpg's noise is a fraction of the action limits of the env
     it acts in (`config.env_config()`; no TrainConfig field changes them, so they equal the `networks.ACTION_SCALE`
     that `losses.squash` spans)."""
     agent_config = config.agent_config()
     limits = config.env_config().action_limits
+    noise_std = config.explore_noise if explore_noise is None else explore_noise
 
     def act(obs, key):
         mean, log_std, goal = agent_config.actor.apply(actor_params, obs["points"], obs["valid"],
@@ -65,7 +76,7 @@ def make_act(config: TrainConfig, actor_params: Any, deterministic: bool) -> epi
         if config.algo == "tac":
             return losses.sample_action((mean, log_std, goal), key)[1]
         scale = jnp.asarray(limits)
-        noise = jnp.clip(jax.random.normal(key, mean.shape) * config.explore_noise, -config.explore_noise_clip,
+        noise = jnp.clip(jax.random.normal(key, mean.shape) * noise_std, -config.explore_noise_clip,
                          config.explore_noise_clip)
         return losses.squash(mean) + noise * scale
 
@@ -75,13 +86,15 @@ def make_act(config: TrainConfig, actor_params: Any, deterministic: bool) -> epi
 def run_key(config: TrainConfig) -> TrainConfig:
     """`config` with the fields that do not change the compiled programs of this module (the iteration, the policy
     evaluation) set to fixed values: a cache key under which runs that differ only in length (unless the learning
-    rate's schedule depends on it), checkpoint schedule, seed (it enters through the carry's key) or q, alpha, lam
-    (traced, `TrainConfig.hyper`) share one `Trainer` or `PolicyEvaluator`, and so one trace and one compile."""
+    rate's schedule depends on it), checkpoint schedule, seeds (they enter as PRNG keys: the carry's and the
+    schedule's) or the traced hyper-parameters (`HYPER_FIELDS`, `TrainConfig.hyper`) share one `Trainer` or
+    `PolicyEvaluator`, and so one trace and one compile."""
     # The cosine schedule reaches 0 at the run's last update (`TrainConfig.updates_in_run`, from `updates`), a
     # constant of the compiled update.
     updates = config.updates if config.lr_schedule == "cosine" else 1
-    return dataclasses.replace(config, updates=updates, eval_episodes=1, checkpoint_every=1, seed=0, q=1.0,
-                               alpha=0.0, lam=0.0)
+    placeholders = {name: TrainConfig.__dataclass_fields__[name].default for name in HYPER_FIELDS}
+    return dataclasses.replace(config, updates=updates, eval_episodes=1, checkpoint_every=1, seed=0,
+                               schedule_seed=None, **placeholders)
 
 
 def evaluator_key(config: TrainConfig) -> TrainConfig:
@@ -101,6 +114,120 @@ def init_carry(config: TrainConfig) -> Carry:
     # Targets start as the very arrays of the online parameters; the iteration donates its carry, and XLA
     # refuses to donate one buffer twice, so every leaf gets its own.
     return jax.tree.map(lambda x: jnp.array(x, copy=True), carry)
+
+
+def schedule_key(config: TrainConfig) -> jax.Array:
+    """(2,) uint32: the key of the run's iteration-kind schedule (`TrainConfig.schedule_key_seed`)."""
+    return jax.random.PRNGKey(config.schedule_key_seed)
+
+
+def stack(trees: list) -> Any:
+    """Members' pytrees (carries, `Hyper`s) stacked on a new leading axis M, a population's layout."""
+    return jax.tree.map(lambda *leaves: jnp.stack(leaves), *trees)
+
+
+def member(tree: Any, i: int) -> Any:
+    """Member i of a stacked population pytree."""
+    return jax.tree.map(lambda leaf: leaf[i], tree)
+
+
+def iteration_kind(config: TrainConfig, key: jax.Array, iteration: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """(warmup, expert_iteration), () bool each, of iteration `iteration` (() int32, 0-based) of a run whose
+    schedule key is `key`: the first `warmup_iterations` are expert iterations without updates, every later one
+    is an expert iteration with probability `expert_ratio`."""
+    warmup = iteration < config.warmup_iterations
+    draw = jax.random.uniform(jax.random.fold_in(key, iteration))
+    return warmup, warmup | (draw < config.expert_ratio)
+
+
+def iteration(trainer: "Trainer", carry: Carry, hyper: Hyper, key: jax.Array) -> tuple[Carry, dict[str, jax.Array]]:
+    """One iteration of a run (see the module docstring): `key` is its schedule key (`schedule_key`)."""
+    warmup, expert_iteration = iteration_kind(trainer.config, key, carry.iteration)
+    return member_iteration(trainer, carry, hyper, warmup, expert_iteration)
+
+
+def population_iteration(trainer: "Trainer", carries: Carry, hypers: Hyper,
+                         key: jax.Array) -> tuple[Carry, dict[str, jax.Array]]:
+    """One iteration of every member of a population as one batch (`jax.vmap`): carries and hypers stacked on axis
+    M (`stack`), `key` the schedule key they share. The members advance together, so member 0's count is every
+    member's. Returns the stacked carries and metrics (M,) per name.
+
+    vmap batches the reductions and matrix products, so a member's float rounding differs from its solo run's; a
+    population that must repeat solo runs exactly runs each member through `iteration` instead
+    (`training/loop.py`)."""
+    warmup, expert_iteration = iteration_kind(trainer.config, key, carries.iteration[0])
+    one = functools.partial(member_iteration, trainer, warmup=warmup, expert_iteration=expert_iteration)
+    return jax.vmap(one)(carries, hypers)
+
+
+def member_iteration(trainer: "Trainer", carry: Carry, hyper: Hyper, warmup: jax.Array,
+                     expert_iteration: jax.Array) -> tuple[Carry, dict[str, jax.Array]]:
+    """The iteration of one run whose kind is given: `warmup` and `expert_iteration` () bool, shared by a
+    population (not batched under its vmap)."""
+    cfg = trainer.config
+    key, k_objects, k_episodes, k_updates = jax.random.split(carry.key, 4)
+    object_ids = jax.random.randint(k_objects, (cfg.num_envs,), 0, trainer.env.num_objects)
+    act = make_act(cfg, carry.agent.actor_params, deterministic=False, explore_noise=hyper.explore_noise)
+
+    def predict_goal(obs):
+        return trainer.agent_config.actor.apply(carry.agent.actor_params, obs["points"], obs["valid"],
+                                                obs["remaining_steps"])[2]
+
+    rows, mask, stats = episodes.training_episodes(
+        trainer.env, trainer.expert, act, jax.random.split(k_episodes, cfg.num_envs), object_ids, expert_iteration,
+        expert_init_max=cfg.expert_init_steps, dagger_steps=cfg.dagger_steps,
+        dagger_prob=hyper.dagger_prob, label_expert_init=cfg.label_expert_init,
+        replan_candidates=cfg.replan_candidates, predict_goal=predict_goal,
+        nearest_policy_goals=cfg.policy_goals == "nearest")
+    if cfg.algo == "bc":  # GA-DDPG's BC keeps only successful expert episodes
+        mask = mask & (~expert_iteration | rows["success"])
+    # A row with a non-finite number would turn every parameter into NaN at its first update; the env already
+    # ends diverged episodes (`GraspEnv.step`), this keeps any other source out of the buffers too.
+    mask = mask & finite_rows(rows)
+    if cfg.store_groups:  # grouped once here instead of in every update that samples the row
+        # (each device groups its share of the rows: sampling the centres is a long sequential loop per cloud)
+        rows = shard_batch(rows)
+        rows = dict(rows, **agent.grouping_rows(trainer.agent_config, rows))
+
+    expert_buffer, online_buffer = jax.lax.cond(
+        expert_iteration,
+        lambda: (replay.add(carry.expert_buffer, rows, mask), carry.online_buffer),
+        lambda: (carry.expert_buffer, replay.add(carry.online_buffer, rows, mask)))
+
+    def learn(train_state):
+        def one(train_state, key):
+            k_sample, k_update = jax.random.split(key)
+            # Data-parallel over the devices: each computes its rows' gradients, XLA sums them.
+            batch = shard_batch(replay.sample_mixture(expert_buffer, online_buffer, k_sample, cfg.batch_size),
+                                cfg.batch_size)
+            if trainer.agent_config.loss.needs_goal_sets:
+                batch = losses.with_goal_sets(batch, trainer.grasp_points, trainer.grasp_valid)
+            return agent.update(trainer.agent_config, train_state, batch, k_update, hyper)
+
+        train_state, metrics = jax.lax.scan(one, train_state,
+                                            jax.random.split(k_updates, cfg.updates_per_iteration))
+        return train_state, jax.tree.map(jnp.mean, metrics)
+
+    update_shapes = jax.eval_shape(learn, carry.agent)[1]
+    train_state, update_metrics = jax.lax.cond(
+        warmup, lambda s: (s, jax.tree.map(lambda x: jnp.zeros(x.shape, x.dtype), update_shapes)), learn,
+        carry.agent)
+
+    metrics = {
+        "expert_iteration": expert_iteration.astype(jnp.float32),
+        "success": jnp.mean(stats["success"].astype(jnp.float32)),
+        "fell": jnp.mean(stats["fell"].astype(jnp.float32)),
+        "diverged": jnp.sum(stats["diverged"].astype(jnp.float32)),  # episodes, not a rate: rare events
+        "episode_steps": jnp.mean(stats["steps"].astype(jnp.float32)),
+        "transitions": stats["rows"].astype(jnp.float32),
+        "dart_rows": stats["dart_rows"].astype(jnp.float32),
+        "labelled_rows": stats["labelled_rows"].astype(jnp.float32),
+        "expert_buffer": expert_buffer.size.astype(jnp.float32),
+        "online_buffer": online_buffer.size.astype(jnp.float32),
+        "updates_done": train_state.step.astype(jnp.float32),
+        **{"loss/" + k: v for k, v in update_metrics.items()},
+    }
+    return Carry(train_state, expert_buffer, online_buffer, key, carry.iteration + 1), metrics
 
 
 class PolicyEvaluator:
@@ -129,9 +256,10 @@ class PolicyEvaluator:
 
 
 class Trainer:
-    """Holds the env, the expert and the agent configuration of one TrainConfig; `iteration` is jitted. Built for
-    `run_key(config)` by `train.trainer_for`, so its config's seed, q, alpha and lam are placeholders: the run's
-    own enter through `init_carry(config)` and `config.hyper()`."""
+    """Holds the env, the expert and the agent configuration of one TrainConfig, and the compiled `iteration` and
+    `population_iteration`. Built for `run_key(config)` by `loop.trainer_for`, so its config's seeds and traced
+    hyper-parameters are placeholders: the run's own enter through `init_carry(config)`, `schedule_key(config)`
+    and `config.hyper()`."""
 
     def __init__(self, config: TrainConfig, library, eval_objects=None):
         """library: `objects.library.ObjectLibrary` (objects + grasp sets) to train on; eval_objects: ObjectSpecs
@@ -145,74 +273,6 @@ class Trainer:
         # (K, G, 6, 3) control points of every grasp in its object's frame, for a set-valued goal target.
         self.grasp_points = losses.grasp_control_points(jnp.asarray(library.grasp_poses, jnp.float32))
         self.grasp_valid = jnp.asarray(library.grasp_valid)
-        self.iteration = jax.jit(self._iteration, donate_argnums=0)
-
-    # ---------------------------------------------------------- iteration
-    def _iteration(self, carry: Carry, hyper: Hyper) -> tuple[Carry, dict[str, jax.Array]]:
-        cfg = self.config
-        key, k_kind, k_objects, k_episodes, k_updates = jax.random.split(carry.key, 5)
-        warmup = carry.iteration < cfg.warmup_iterations
-        expert_iteration = warmup | (jax.random.uniform(k_kind) < cfg.expert_ratio)
-        object_ids = jax.random.randint(k_objects, (cfg.num_envs,), 0, self.env.num_objects)
-        act = make_act(cfg, carry.agent.actor_params, deterministic=False)
-
-        def predict_goal(obs):
-            return self.agent_config.actor.apply(carry.agent.actor_params, obs["points"], obs["valid"],
-                                                 obs["remaining_steps"])[2]
-
-        rows, mask, stats = episodes.training_episodes(
-            self.env, self.expert, act, jax.random.split(k_episodes, cfg.num_envs), object_ids, expert_iteration,
-            expert_init_max=cfg.expert_init_steps, dagger_steps=cfg.dagger_steps,
-            dagger_prob=cfg.dagger_prob, label_expert_init=cfg.label_expert_init,
-            replan_candidates=cfg.replan_candidates, predict_goal=predict_goal,
-            nearest_policy_goals=cfg.policy_goals == "nearest")
-        if cfg.algo == "bc":  # GA-DDPG's BC keeps only successful expert episodes
-            mask = mask & (~expert_iteration | rows["success"])
-        # A row with a non-finite number would turn every parameter into NaN at its first update; the env already
-        # ends diverged episodes (`GraspEnv.step`), this keeps any other source out of the buffers too.
-        mask = mask & finite_rows(rows)
-        if cfg.store_groups:  # grouped once here instead of in every update that samples the row
-            # (each device groups its share of the rows: sampling the centres is a long sequential loop per cloud)
-            rows = shard_batch(rows)
-            rows = dict(rows, **agent.grouping_rows(self.agent_config, rows))
-
-        expert_buffer, online_buffer = jax.lax.cond(
-            expert_iteration,
-            lambda: (replay.add(carry.expert_buffer, rows, mask), carry.online_buffer),
-            lambda: (carry.expert_buffer, replay.add(carry.online_buffer, rows, mask)))
-
-        def learn(train_state):
-            def one(train_state, key):
-                k_sample, k_update = jax.random.split(key)
-                # Data-parallel over the devices: each computes its rows' gradients, XLA sums them.
-                batch = shard_batch(replay.sample_mixture(expert_buffer, online_buffer, k_sample, cfg.batch_size),
-                                    cfg.batch_size)
-                if self.agent_config.loss.needs_goal_sets:
-                    batch = losses.with_goal_sets(batch, self.grasp_points, self.grasp_valid)
-                return agent.update(self.agent_config, train_state, batch, k_update, hyper)
-
-            train_state, metrics = jax.lax.scan(one, train_state,
-                                                jax.random.split(k_updates, cfg.updates_per_iteration))
-            return train_state, jax.tree.map(jnp.mean, metrics)
-
-        update_shapes = jax.eval_shape(learn, carry.agent)[1]
-        train_state, update_metrics = jax.lax.cond(
-            warmup, lambda s: (s, jax.tree.map(lambda x: jnp.zeros(x.shape, x.dtype), update_shapes)), learn,
-            carry.agent)
-
-        metrics = {
-            "expert_iteration": expert_iteration.astype(jnp.float32),
-            "success": jnp.mean(stats["success"].astype(jnp.float32)),
-            "fell": jnp.mean(stats["fell"].astype(jnp.float32)),
-            "diverged": jnp.sum(stats["diverged"].astype(jnp.float32)),  # episodes, not a rate: rare events
-            "episode_steps": jnp.mean(stats["steps"].astype(jnp.float32)),
-            "transitions": stats["rows"].astype(jnp.float32),
-            "dart_rows": stats["dart_rows"].astype(jnp.float32),
-            "labelled_rows": stats["labelled_rows"].astype(jnp.float32),
-            "expert_buffer": expert_buffer.size.astype(jnp.float32),
-            "online_buffer": online_buffer.size.astype(jnp.float32),
-            "updates_done": train_state.step.astype(jnp.float32),
-            **{"loss/" + k: v for k, v in update_metrics.items()},
-        }
-        carry = Carry(train_state, expert_buffer, online_buffer, key, carry.iteration + 1)
-        return carry, metrics
+        # The pure functions above with this Trainer's env, expert and config bound; each carry is donated.
+        self.iteration = jax.jit(functools.partial(iteration, self), donate_argnums=0)
+        self.population_iteration = jax.jit(functools.partial(population_iteration, self), donate_argnums=0)

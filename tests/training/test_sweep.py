@@ -1,0 +1,116 @@
+"""`python -m gatac_jax.sweep` on the tiny configuration of test_training: a population of 4 GA-TAC members
+(q x seed) in one compiled program. Member i equals the solo run with its seed, q and schedule seed, cell for cell of
+metrics.csv; the members share the kind of every iteration; the sweep writes per-member runs that evaluate and
+resume loads, and Table 1."""
+
+import csv
+import json
+
+import numpy as np
+import pytest
+
+from gatac_jax import sweep, train
+from gatac_jax.training import checkpoint
+
+from tests.training.test_training import TINY, UPDATES_SHORT
+
+POPULATION = ["--algo", "tac", "--q", "1.2,2.0", "--seeds", "0,1", "--vectorise", "no", "--updates",
+              str(UPDATES_SHORT), "--table-episodes", "1", "--table-seeds", "1"]
+
+
+def text(path):
+    return path.read_text().splitlines()
+
+
+@pytest.fixture(scope="module")
+def swept(tmp_path_factory):
+    out = tmp_path_factory.mktemp("sweep")
+    assert sweep.main(TINY + POPULATION + ["--out", str(out)]) == 0
+    return out
+
+
+def test_a_member_equals_the_solo_run_with_its_seed_q_and_schedule(swept, tmp_path):
+    # Member (q 2.0, seed 1) of a population whose schedule is seed 0's, against train with the same values: the
+    # whole metrics.csv, the evaluations included, is the same text.
+    solo = tmp_path / "solo"
+    assert train.main(TINY + ["--updates", str(UPDATES_SHORT), "--q", "2.0", "--seed", "1", "--schedule-seed", "0",
+                              "--out", str(solo)]) == 0
+    member = swept / "tac-q2-seed1"
+    assert text(member / "metrics.csv") == text(solo / "metrics.csv")
+    assert json.loads((member / "config.json").read_text()) == json.loads((solo / "config.json").read_text())
+
+
+def test_members_share_the_iteration_kinds_and_differ_in_what_they_learn(swept):
+    names = ["tac-q1.2-seed0", "tac-q1.2-seed1", "tac-q2-seed0", "tac-q2-seed1"]
+    tables = {}
+    for name in names:
+        with (swept / name / "metrics.csv").open() as f:
+            tables[name] = list(csv.DictReader(f))
+    kinds = {name: [r["expert_iteration"] for r in rows] for name, rows in tables.items()}
+    assert len(set(map(tuple, kinds.values()))) == 1 and len(kinds[names[0]]) == 3
+    # Different seeds or q: different losses in every trained iteration.
+    for a in names:
+        for b in names:
+            if a < b:
+                assert all(ra["loss/actor_loss"] != rb["loss/actor_loss"]
+                           for ra, rb in zip(tables[a][1:], tables[b][1:])), (a, b)
+    for name in names:
+        config, _, step = checkpoint.load_config(swept / name)
+        assert step == 3 and config.schedule_seed == 0
+        assert (config.q, config.seed) == ({"1.2": 1.2, "2": 2.0}[name.split("-")[1][1:]], int(name[-1]))
+
+
+def test_the_sweep_writes_table1(swept):
+    summary = json.loads((swept / "table1.json").read_text())
+    assert [a["label"] for a in summary["agents"]] == ["GA-TAC q=1.2", "GA-TAC q=2"]
+    assert all(a["seeds"] == [0, 1] for a in summary["agents"])
+    assert len(summary["objects"]) == 9
+    for agent in summary["agents"]:
+        per_member = [json.loads((swept / f"tac-q{agent['q']:g}-seed{s}" / "table_eval.json").read_text())["overall"]
+                      for s in (0, 1)]
+        assert agent["rows"]["mean"]["mean"] == pytest.approx(np.mean(per_member))
+    assert "GA-TAC q=1.2" in (swept / "table1.md").read_text()
+    assert (swept / "table1.csv").exists() and (swept / "success_vs_q.png").stat().st_size > 1000
+
+
+def test_resume_of_a_finished_sweep_does_nothing_new_and_a_changed_one_is_refused(swept, capsys):
+    before = {p: p.stat().st_mtime_ns for p in swept.rglob("table_eval.json")}
+    assert sweep.main(TINY + POPULATION + ["--out", str(swept), "--resume"]) == 0
+    assert {p: p.stat().st_mtime_ns for p in swept.rglob("table_eval.json")} == before  # kept, not evaluated again
+    capsys.readouterr()
+    assert sweep.main(TINY + POPULATION + ["--out", str(swept), "--resume", "--lam", "0.5"]) == 2
+    assert "lam: 0.9 != 0.5" in capsys.readouterr().err
+    assert sweep.main(TINY + POPULATION + ["--out", str(swept)]) == 2
+    assert "--resume" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("bad, message", [(["--algo", "tac,sac"], "--algo"), (["--q", "1.5,x"], "--q"),
+                                          (["--seeds", "0,0"], "--seeds"), (["--schedule-seed", "none"], "schedule")])
+def test_bad_sweep_options_are_one_error_line(bad, message, tmp_path, capsys):
+    with pytest.raises(SystemExit) as exit_:
+        sweep.main(TINY + POPULATION + bad + ["--out", str(tmp_path / "bad")])
+    assert exit_.value.code == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and message in err and "error:" in err
+    assert not (tmp_path / "bad").exists()
+
+
+def test_the_vmapped_population_matches_the_solo_runs_to_float_rounding(swept, tmp_path):
+    # vmap batches reductions and matrix products, so its float rounding differs from a solo run's. Over the warm-up
+    # iteration (rollouts only) and one with 4 updates, its members stay within 1 % of the members run in turn,
+    # which are their solo runs (above; measured: 0.17 % at most, the actor's gradient norm); members swapped or
+    # mixed would differ by far more (their q, 1.2 and 2.0, and seeds differ). The folders are written as in turn.
+    out = tmp_path / "vmapped"
+    assert sweep.main(TINY + ["--algo", "tac", "--q", "1.2,2.0", "--seeds", "0,1", "--vectorise", "yes",
+                              "--updates", "4", "--eval-every", "0", "--no-table", "--out", str(out)]) == 0
+    for name in ("tac-q1.2-seed0", "tac-q1.2-seed1", "tac-q2-seed0", "tac-q2-seed1"):
+        with (out / name / "metrics.csv").open() as f:
+            vmapped = list(csv.DictReader(f))
+        with (swept / name / "metrics.csv").open() as f:
+            in_turn = list(csv.DictReader(f))[:2]
+        assert len(vmapped) == 2 and checkpoint.latest_step(out / name) == 2
+        for a, b in zip(vmapped, in_turn):
+            for column, value in a.items():
+                if not column.startswith("eval/"):
+                    np.testing.assert_allclose(float(value), float(b[column]), rtol=1e-2, atol=1e-6,
+                                               err_msg=f"{name} {column}")
