@@ -31,7 +31,7 @@ from typing import Any
 from gatac_jax import cli
 from gatac_jax.jax_setup import enable_compilation_cache
 from gatac_jax.learn.losses import ALGOS
-from gatac_jax.training.config import PRESET_DEFAULTS, TrainConfig, with_preset
+from gatac_jax.training.config import TrainConfig, defaults_for_argv, with_preset
 from gatac_jax.training.loop import Member, label_of, train_members
 
 # Parsed here as lists, not as train's single values.
@@ -53,10 +53,7 @@ def _list(kind: type, name: str):
 
 def parse_args(argv: list[str]) -> tuple[argparse.Namespace, dict[str, Any]]:
     """(the options, the TrainConfig fields the command line set for every member)."""
-    preset = argparse.ArgumentParser(add_help=False)
-    preset.add_argument("--preset", nargs="?")
-    chosen = preset.parse_known_args(argv)[0].preset
-    defaults = with_preset(chosen) if chosen in PRESET_DEFAULTS else TrainConfig()
+    defaults = defaults_for_argv(argv)
     p = cli.ArgumentParser(prog="python -m gatac_jax.sweep", description=__doc__,
                            formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--algo", type=_list(str, "algo"), default=[defaults.algo],

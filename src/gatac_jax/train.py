@@ -21,7 +21,7 @@ from typing import Any
 
 from gatac_jax import cli
 from gatac_jax.jax_setup import enable_compilation_cache
-from gatac_jax.training.config import PRESET_DEFAULTS, RESUMABLE_CHANGES, TrainConfig, with_preset
+from gatac_jax.training.config import RESUMABLE_CHANGES, TrainConfig, defaults_for_argv, with_preset
 from gatac_jax.training.loop import Member, label_of, train_members
 
 log = logging.getLogger("gatac_jax.train")
@@ -30,11 +30,8 @@ log = logging.getLogger("gatac_jax.train")
 def parse_args(argv: list[str]) -> tuple[argparse.Namespace, TrainConfig, dict[str, Any]]:
     """(the options, the run's config, the config fields the command line set)."""
     # Every TrainConfig field is an option (`cli.add_config_options`); --help shows the defaults of the preset that
-    # the command line names, so the preset is read first (a bad one is the full parser's to report).
-    preset = argparse.ArgumentParser(add_help=False)
-    preset.add_argument("--preset", nargs="?")
-    chosen = preset.parse_known_args(argv)[0].preset
-    defaults = with_preset(chosen) if chosen in PRESET_DEFAULTS else TrainConfig()
+    # the command line names, so the preset is read first.
+    defaults = defaults_for_argv(argv)
     p = cli.ArgumentParser(prog="python -m gatac_jax.train", description=__doc__,
                            formatter_class=argparse.RawDescriptionHelpFormatter)
     cli.add_config_options(p, defaults)

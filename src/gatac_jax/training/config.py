@@ -392,3 +392,14 @@ def with_preset(preset: str, **overrides: Any) -> TrainConfig:
     if preset not in PRESET_DEFAULTS:
         raise ValueError(f"preset must be one of {sorted(PRESET_DEFAULTS)}; got {preset!r}")
     return TrainConfig(**dict(PRESET_DEFAULTS[preset], preset=preset, **overrides))
+
+
+def defaults_for_argv(argv: list[str]) -> TrainConfig:
+    """The defaults of the preset a command line names (`--preset P`), else the cpu preset's: what its --help shows
+    and what its options override. A bad preset gets the cpu preset's here and is the full parser's to report."""
+    import argparse
+
+    preset = argparse.ArgumentParser(add_help=False)
+    preset.add_argument("--preset", nargs="?")
+    chosen = preset.parse_known_args(argv)[0].preset
+    return with_preset(chosen) if chosen in PRESET_DEFAULTS else TrainConfig()
