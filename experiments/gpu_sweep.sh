@@ -15,11 +15,16 @@ nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv
 python3 -c "import jax, mujoco; print('jax', jax.__version__, 'mujoco', mujoco.__version__, jax.devices())"
 updates=$(python3 -c "from gatac_jax.training.config import TrainConfig; print(($iterations - 1) * TrainConfig().updates_per_iteration)")
 common=(--algo tac --updates "$updates" --eval-every 0 --no-table --no-progress --vectorise yes "$@")
+copy_timings() {  # NAME: each member's timing.csv so far (a call cut short keeps what was measured)
+  for m in runs/"$1"/*/; do cp "$m/timing.csv" "$out/$1.$(basename "$m").timing.csv" 2>/dev/null; done
+}
 run() {  # NAME SWEEP_ARGS...
   local name=$1; shift
+  ( while sleep 10; do copy_timings "$name"; done ) &
+  local copier=$!
   /usr/bin/time -v python3 -m gatac_jax.sweep "${common[@]}" --out "runs/$name" "$@" > "$out/$name.log" 2>&1
   echo "$name: exit $?"
-  for m in runs/"$name"/*/; do cp "$m/timing.csv" "$out/$name.$(basename "$m").timing.csv" 2>/dev/null; done
+  kill "$copier"; copy_timings "$name"
   grep -h "compiled\|Maximum resident\|Elapsed" "$out/$name.log"
 }
 run solo --q 1.5 --seeds 0
