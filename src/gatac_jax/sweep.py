@@ -141,14 +141,12 @@ def _members(algo: str, args, overrides: dict[str, Any]) -> list[Member]:
     return resumed
 
 
-def _table(members: list[Member], args) -> dict:
-    """Evaluates every member (kept beside its checkpoints as table_eval.json, so that a resumed sweep does not
-    evaluate again) and writes the table."""
-    from gatac_jax.objects import library
+def _table(members: list[Member], objects, args) -> dict:
+    """Evaluates every member on `objects` (kept beside its checkpoints as table_eval.json, so that a resumed sweep
+    does not evaluate again) and writes the table."""
     from gatac_jax.training import checkpoint, table1
     from gatac_jax.training.evaluation import evaluate_run
 
-    objects = library.object_set(args.table_objects, None)
     results = []
     for m in members:
         path = m.run_dir / "table_eval.json"
@@ -173,20 +171,21 @@ def main(argv: list[str] | None = None) -> int:
     cli.interruptible()
     cli.quiet_logging()
     enable_compilation_cache()
+    from gatac_jax.objects import library
     from gatac_jax.objects.mesh_import import MeshImportError
     from gatac_jax.training.checkpoint import CheckpointError
+    from gatac_jax.training.table1 import markdown
 
-    try:
-        populations = [_members(algo, args, overrides) for algo in args.algo]  # every check before any training
+    try:  # every check before any training
+        populations = [_members(algo, args, overrides) for algo in args.algo]
+        table_objects = None if args.no_table else library.object_set(args.table_objects, None)
         for i, members in enumerate(populations):
             status = train_members(members, resume=args.resume, profile=args.profile if i == 0 else None,
                                    show_progress=not args.no_progress, vectorise=VECTORISE[args.vectorise])
             if status:
                 return status
         if not args.no_table:
-            summary = _table([m for members in populations for m in members], args)
-            from gatac_jax.training.table1 import markdown
-
+            summary = _table([m for members in populations for m in members], table_objects, args)
             print(f"\nTable 1: {args.table_objects}, {args.table_episodes} episodes x {args.table_seeds} evaluation "
                   f"seeds per object and member\n\n{markdown(summary)}", end="")
     except (CheckpointError, MeshImportError, ValueError) as err:

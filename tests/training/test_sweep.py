@@ -95,6 +95,12 @@ def test_bad_sweep_options_are_one_error_line(bad, message, tmp_path, capsys):
     assert not (tmp_path / "bad").exists()
 
 
+def test_a_bad_table_object_set_fails_before_any_training(tmp_path, capsys):
+    assert sweep.main(TINY + POPULATION + ["--table-objects", "ycbb", "--out", str(tmp_path / "bad")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1].startswith("error: objects 'ycbb'") and not (tmp_path / "bad").exists()
+
+
 def test_the_vmapped_population_matches_the_solo_runs_to_float_rounding(swept, tmp_path):
     # vmap batches reductions and matrix products, so its float rounding differs from a solo run's. Over the warm-up
     # iteration (rollouts only) and one with 4 updates, its members stay within 1 % of the members run in turn,
