@@ -13,7 +13,8 @@ from scipy.spatial.transform import Rotation
 
 from gatac_jax.learn import losses, tsallis
 from gatac_jax.learn.losses import Hyper, LossConfig
-from gatac_jax.learn.networks import ACTION_SCALE
+from gatac_jax.learn.networks import ACTION_SCALE, normalise_goal
+from gatac_jax.sim.geometry import quat_wxyz_to_matrix
 from gatac_jax.sim.gripper import CONTROL_POINTS, CONTROL_POINTS_ROTZ
 
 from synthetic import synthetic_batch
@@ -279,3 +280,17 @@ def test_critic_loss_td_target_and_aux_match_numpy(setup, algo, entropy_in_targe
     np.testing.assert_allclose(metrics["target"], y.mean(), rtol=1e-4, atol=1e-6)
     np.testing.assert_allclose(metrics["td"], td, rtol=1e-4)
     np.testing.assert_allclose(loss, td + 0.3 * aux, rtol=1e-4)
+
+
+# ------------------------------------------------------------------------------------------------ goal quaternions
+def test_a_zero_goal_quaternion_becomes_the_identity_with_finite_gradients():
+    # The goal head's bias starts at 0, so a row whose trunk units are all inactive predicts raw = 0; its rotation
+    # feeds the goal-conditioned action head, where a NaN rotation makes a NaN action.
+    raw = jnp.array([[0.0, 0.0, 0.0, 0.0, 0.1, -0.2, 0.3], [0.0, 2.0, 0.0, 0.0, 0.0, 0.0, 0.0]])
+    goal = normalise_goal(raw)
+    np.testing.assert_allclose(goal[0], [1.0, 0.0, 0.0, 0.0, 0.1, -0.2, 0.3], rtol=1e-6)
+    np.testing.assert_allclose(goal[1, :4], [0.0, 1.0, 0.0, 0.0], rtol=1e-6)
+    rotations = quat_wxyz_to_matrix(goal[:, :4])
+    np.testing.assert_allclose(rotations[0], np.eye(3), atol=1e-7)
+    grad = jax.grad(lambda r: jnp.sum(quat_wxyz_to_matrix(normalise_goal(r)[:, :4]) ** 3))(raw)
+    assert np.all(np.isfinite(grad))

@@ -80,8 +80,16 @@ def select_dense_grasp(grasps: jax.Array, logits: jax.Array, valid: jax.Array, f
 
 
 def normalise_goal(raw: jax.Array) -> jax.Array:
-    """(..., 7) -> unit quaternion (first 4) + translation (last 3)."""
-    quat = raw[..., :4] / (jnp.linalg.norm(raw[..., :4], axis=-1, keepdims=True) + 1e-8)
+    """(..., 7) -> unit quaternion (first 4) + translation (last 3); the identity rotation where the raw quaternion
+    is (numerically) zero."""
+    # A zero raw quaternion is not hypothetical: the goal head's bias starts at 0, a row whose trunk units are all
+    # inactive gives raw = bias, and a run whose goal-aux loss has not yet seen a goal (a GA-TAC q = 2 member of the
+    # tiny test population) gave 0 / 1e-8 = 0, a NaN rotation in the action head and a NaN action. The double
+    # `where` keeps the norm's NaN gradient at 0 out of the backward pass.
+    quat = raw[..., :4]
+    degenerate = jnp.sum(quat**2, axis=-1, keepdims=True) < 1e-24
+    quat = jnp.where(degenerate, jnp.array([1.0, 0.0, 0.0, 0.0], quat.dtype), quat)
+    quat = quat / (jnp.linalg.norm(quat, axis=-1, keepdims=True) + 1e-8)
     return jnp.concatenate([quat, raw[..., 4:]], axis=-1)
 
 
