@@ -36,7 +36,8 @@ def parse_args(argv):
     p.add_argument("--num-envs", type=int, help="envs per batch (default: the run's --num-envs)")
     p.add_argument("--actor", choices=ACTORS, default="online",
                    help="online (default): the trained actor; target: its Polyak average (the TD target's actor, "
-                        "an average over ~1/tau updates)")
+                        "an average over ~1/tau updates); average: the uniform average over the run's last "
+                        "iterations (a run trained with --actor-average-from)")
     p.add_argument("--json", type=output_file, metavar="FILE", help="write the results as JSON")
     p.add_argument("--csv", type=output_file, metavar="FILE", help="write the table as CSV")
     p.add_argument("--markdown", type=output_file, metavar="FILE", help="write the table as markdown")

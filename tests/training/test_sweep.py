@@ -6,16 +6,26 @@ resume loads, and Table 1."""
 import csv
 import json
 
+import jax
 import numpy as np
 import pytest
 
 from gatac_jax import sweep, train
-from gatac_jax.training import checkpoint
+from gatac_jax.objects import library
+from gatac_jax.training import checkpoint, evaluation
+from gatac_jax.training.trainer import init_carry
 
 from tests.training.test_training import TINY, UPDATES_SHORT
 
+# The schedule draws expert, policy, policy for the 3 iterations, so that members whose own seeds drew other kinds
+# would show it (seeds 0 and 1 draw the same three: expert, expert, policy). Members keep the average of their
+# actors from iteration 2 (`--actor-average-from`), so that these runs test it too.
+SCHEDULE_SEED = 2
+KINDS = [1.0, 0.0, 0.0]
+AVERAGE = ["--actor-average-from", "2"]
 POPULATION = ["--algo", "tac", "--q", "1.2,2.0", "--seeds", "0,1", "--vectorise", "no", "--updates",
-              str(UPDATES_SHORT), "--table-episodes", "1", "--table-seeds", "1"]
+              str(UPDATES_SHORT), "--table-episodes", "1", "--table-seeds", "1",
+              "--schedule-seed", str(SCHEDULE_SEED)] + AVERAGE
 
 
 def text(path):
@@ -30,11 +40,11 @@ def swept(tmp_path_factory):
 
 
 def test_a_member_equals_the_solo_run_with_its_seed_q_and_schedule(swept, tmp_path):
-    # Member (q 2.0, seed 1) of a population whose schedule is seed 0's, against train with the same values: the
-    # whole metrics.csv, the evaluations included, is the same text.
+    # Member (q 2.0, seed 1) of the population, against train with the same values: the whole metrics.csv, the
+    # evaluations included, is the same text.
     solo = tmp_path / "solo"
-    assert train.main(TINY + ["--updates", str(UPDATES_SHORT), "--q", "2.0", "--seed", "1", "--schedule-seed", "0",
-                              "--out", str(solo)]) == 0
+    assert train.main(TINY + ["--updates", str(UPDATES_SHORT), "--q", "2.0", "--seed", "1", "--schedule-seed",
+                              str(SCHEDULE_SEED), "--out", str(solo)] + AVERAGE) == 0
     member = swept / "tac-q2-seed1"
     assert text(member / "metrics.csv") == text(solo / "metrics.csv")
     assert json.loads((member / "config.json").read_text()) == json.loads((solo / "config.json").read_text())
@@ -46,8 +56,8 @@ def test_members_share_the_iteration_kinds_and_differ_in_what_they_learn(swept):
     for name in names:
         with (swept / name / "metrics.csv").open() as f:
             tables[name] = list(csv.DictReader(f))
-    kinds = {name: [r["expert_iteration"] for r in rows] for name, rows in tables.items()}
-    assert len(set(map(tuple, kinds.values()))) == 1 and len(kinds[names[0]]) == 3
+    kinds = {name: [float(r["expert_iteration"]) for r in rows] for name, rows in tables.items()}
+    assert all(k == KINDS for k in kinds.values()), kinds
     # Different seeds or q: different losses in every trained iteration.
     for a in names:
         for b in names:
@@ -56,8 +66,27 @@ def test_members_share_the_iteration_kinds_and_differ_in_what_they_learn(swept):
                            for ra, rb in zip(tables[a][1:], tables[b][1:])), (a, b)
     for name in names:
         config, _, step = checkpoint.load_config(swept / name)
-        assert step == 3 and config.schedule_seed == 0
+        assert step == 3 and config.schedule_seed == SCHEDULE_SEED
         assert (config.q, config.seed) == ({"1.2": 1.2, "2": 2.0}[name.split("-")[1][1:]], int(name[-1]))
+
+
+def test_a_member_keeps_the_uniform_average_of_its_actor_over_the_iterations_from_the_start(swept):
+    # Checkpoints 2 and 3 (--checkpoint-every 2, and the end): from iteration 2 on, the average is the online actor
+    # at iteration 2, then the mean of the actors at iterations 2 and 3.
+    run = swept / "tac-q2-seed1"
+    config, _, _ = checkpoint.load_config(run)
+    at = {step: checkpoint.restore_carry(run, init_carry(config), step) for step in (2, 3)}
+    for average, online in zip(jax.tree.leaves(at[2].actor_average), jax.tree.leaves(at[2].agent.actor_params)):
+        np.testing.assert_array_equal(average, online)
+    leaves = zip(jax.tree.leaves(at[3].actor_average), jax.tree.leaves(at[2].agent.actor_params),
+                 jax.tree.leaves(at[3].agent.actor_params))
+    changed = 0
+    for average, first, second in leaves:
+        np.testing.assert_allclose(average, (first + second) / 2, rtol=1e-5, atol=1e-7)
+        changed += not np.array_equal(first, second)
+    assert changed > 0  # the two actors differ, so the average is neither of them
+    result = evaluation.evaluate_run(run, None, library.object_set("ycb", None), 1, 1, None, "average")
+    assert result["actor"] == "average" and 0.0 <= result["overall"] <= 1.0
 
 
 def test_the_sweep_writes_table1(swept):
@@ -108,7 +137,8 @@ def test_the_vmapped_population_matches_the_solo_runs_to_float_rounding(swept, t
     # mixed would differ by far more (their q, 1.2 and 2.0, and seeds differ). The folders are written as in turn.
     out = tmp_path / "vmapped"
     assert sweep.main(TINY + ["--algo", "tac", "--q", "1.2,2.0", "--seeds", "0,1", "--vectorise", "yes",
-                              "--updates", "4", "--eval-every", "0", "--no-table", "--out", str(out)]) == 0
+                              "--updates", "4", "--eval-every", "0", "--no-table", "--schedule-seed",
+                              str(SCHEDULE_SEED), "--out", str(out)] + AVERAGE) == 0
     for name in ("tac-q1.2-seed0", "tac-q1.2-seed1", "tac-q2-seed0", "tac-q2-seed1"):
         with (out / name / "metrics.csv").open() as f:
             vmapped = list(csv.DictReader(f))

@@ -196,6 +196,12 @@ def test_evaluate_actor_target_runs_the_polyak_average(runs, monkeypatch):
     assert not all(np.array_equal(a, b) for a, b in zip(online, target))
 
 
+def test_evaluate_actor_average_needs_a_run_that_keeps_one(runs, capsys):
+    assert evaluate.main(["--checkpoint", str(runs["straight"]), "--actor", "average"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("error:") and "--actor-average-from" in err and len(err.splitlines()) == 1
+
+
 def test_evaluate_rejects_a_folder_without_checkpoints(tmp_path, capsys):
     assert evaluate.main(["--checkpoint", str(tmp_path)]) == 2
     assert "no checkpoint" in capsys.readouterr().err

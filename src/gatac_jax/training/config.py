@@ -173,6 +173,13 @@ class TrainConfig:
                                         "centre (needs --dense-radius; `Actor.dense_context`)")
     dense_moments: bool = option(False, "the dense head also reads the mean and covariance of its ball's points "
                                         "(needs --dense-radius; `Actor.dense_moments`)")
+    # The policy still swings between checkpoints late in a run (evaluations 10-20 points apart 9 iterations
+    # apart); a uniform average of the actor's parameters over the run's last iterations, as SWA averages along one
+    # run, is a policy that swings less (docs/results.md). Acting in training keeps the online actor; the average
+    # is what `evaluate --actor average` evaluates.
+    actor_average_from: int | None = option(None, "from this iteration (1-based) on, keep the uniform average of "
+                                                  "the actor's parameters at the end of every iteration "
+                                                  "(`evaluate --actor average`; none: off)", metavar="ITER")
     seed: int = option(0, "PRNG seed")
     # A population (`python -m gatac_jax.sweep`) shares one schedule, so that the kind of every iteration is the same
     # for all its members and its branches stay real conditionals under vmap; its members record it, and a solo
@@ -277,6 +284,8 @@ class TrainConfig:
         need(0.0 <= self.expert_ratio <= 1.0 and 0.0 <= self.dagger_prob <= 1.0,
              "expert-ratio and dagger-prob must be in [0, 1]")
         need(self.expert_init_max is None or self.expert_init_max >= 0, "expert-init-max must be >= 0")
+        need(self.actor_average_from is None or self.actor_average_from >= 1,
+             f"actor-average-from must be >= 1, got {self.actor_average_from}")
         need(self.replan_candidates >= 0, f"replan-candidates must be >= 0, got {self.replan_candidates}")
         need(self.scale is None or self.scale > 0, f"scale must be > 0, got {self.scale}")
         need(self.explore_noise >= 0 and self.explore_noise_clip >= 0,

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 
 EVAL_SEED_BASE = 123_456  # GA-DDPG's test-script seed; seed s of --seeds uses EVAL_SEED_BASE + s
-ACTORS = ("online", "target")  # --actor: which of the checkpoint's actor parameters act
+ACTORS = ("online", "target", "average")  # --actor: which of the checkpoint's actor parameters act
 
 
 @functools.lru_cache(maxsize=4)
@@ -24,7 +24,8 @@ def evaluator_for(config, objects):
 def evaluate_run(run_dir: Path, step: int | None, objects, episodes: int, seeds: int,
                  num_envs: int | None, actor: str = "online") -> dict:
     """Gate-shaped results of one run: {objects: {name: {success, std, episodes}}, overall, overall_std, ...}.
-    `actor`: "online" evaluates the trained actor, "target" its Polyak-averaged target copy."""
+    `actor`: "online" evaluates the trained actor, "target" its Polyak-averaged target copy, "average" the uniform
+    average of its parameters over the run's last iterations (`TrainConfig.actor_average_from`)."""
     from gatac_jax.training import checkpoint
     from gatac_jax.training.trainer import evaluator_key, init_carry
 
@@ -37,7 +38,11 @@ def evaluate_run(run_dir: Path, step: int | None, objects, episodes: int, seeds:
         config = dataclasses.replace(config, num_envs=num_envs)
     # Runs that differ only in what cannot change the policy's program (seed, q, length...) share one.
     evaluator = evaluator_for(evaluator_key(config), objects)
-    params = carry.agent.actor_target if actor == "target" else carry.agent.actor_params
+    if actor == "average" and carry.actor_average is None:
+        raise checkpoint.CheckpointError(f"{run_dir} keeps no average of its actor (train with "
+                                         "--actor-average-from)")
+    params = {"online": carry.agent.actor_params, "target": carry.agent.actor_target,
+              "average": carry.actor_average}[actor]
     per_seed = np.stack([evaluator.run(params, episodes, EVAL_SEED_BASE + s)["success"]
                          for s in range(seeds)])  # (seeds, K)
     overall = per_seed.mean(axis=1)

@@ -15,7 +15,7 @@ share a schedule key can also take turns through `iteration`, one program for al
 solo run (`training/loop.py`).
 
 `Carry` holds everything a run needs to continue exactly: agent parameters, optimiser states and targets, both
-replay buffers, the PRNG key and the iteration count.
+replay buffers, the PRNG key and the iteration count, and the actor's running average when the run keeps one.
 """
 
 from __future__ import annotations
@@ -47,6 +47,17 @@ class Carry:
     online_buffer: replay.Replay
     key: jax.Array  # raw uint32 (2,) PRNG key
     iteration: jax.Array  # () int32: iterations completed
+    # The uniform average of the actor's parameters over the ends of iterations `actor_average_from`, ... (1-based),
+    # the online ones until then; None (no leaves, so checkpoints keep their layout) unless averaging is on.
+    actor_average: Any = None
+
+
+def running_average(average: Any, params: Any, completed: jax.Array, start: int) -> Any:
+    """The average of `params` over the ends of iterations start, start + 1, ..., completed (1-based, `completed`
+    () int32 the count so far), updated from the one over start..completed-1; `params` itself while completed <=
+    start."""
+    n = jnp.maximum(completed - start + 1, 1).astype(jnp.float32)
+    return jax.tree.map(lambda a, p: a + (p - a) / n, average, params)
 
 
 def finite_rows(rows: dict[str, jax.Array]) -> jax.Array:
@@ -111,6 +122,8 @@ def init_carry(config: TrainConfig) -> Carry:
                   expert_buffer=replay.init(config.replay_capacity, n, encoder, config.store_objects),
                   online_buffer=replay.init(config.replay_capacity, n, encoder, config.store_objects),
                   key=key, iteration=jnp.zeros((), jnp.int32))
+    if config.actor_average_from is not None:
+        carry = dataclasses.replace(carry, actor_average=carry.agent.actor_params)
     # Targets start as the very arrays of the online parameters; the iteration donates its carry, and XLA
     # refuses to donate one buffer twice, so every leaf gets its own.
     return jax.tree.map(lambda x: jnp.array(x, copy=True), carry)
@@ -227,7 +240,10 @@ def member_iteration(trainer: "Trainer", carry: Carry, hyper: Hyper, warmup: jax
         "updates_done": train_state.step.astype(jnp.float32),
         **{"loss/" + k: v for k, v in update_metrics.items()},
     }
-    return Carry(train_state, expert_buffer, online_buffer, key, carry.iteration + 1), metrics
+    average = carry.actor_average
+    if cfg.actor_average_from is not None:
+        average = running_average(average, train_state.actor_params, carry.iteration + 1, cfg.actor_average_from)
+    return Carry(train_state, expert_buffer, online_buffer, key, carry.iteration + 1, average), metrics
 
 
 class PolicyEvaluator:
