@@ -70,6 +70,13 @@ def use_every_cpu_core() -> None:
 
 use_every_cpu_core()
 
+# MuJoCo picks its OpenGL back end when it is first imported; its default (GLFW) needs a display. The package's
+# only rendering is offscreen (videos, `training/video.py`), so on Linux it asks for EGL, which runs headless
+# (through Mesa on a machine without a GPU), unless $MUJOCO_GL names another. This module is imported before
+# any of the package's modules import mujoco.
+if sys.platform.startswith("linux"):
+    os.environ.setdefault("MUJOCO_GL", "egl")
+
 
 def batch_sharding(batch: int) -> NamedSharding | None:
     """How a leading batch axis of `batch` entries is spread: over the largest number of the default backend's

@@ -50,6 +50,24 @@ def step_keys(key: jax.Array, config: EnvConfig) -> jax.Array:
     return jax.random.split(key, config.steps_per_episode)[:config.horizon]
 
 
+def scripted_decision(batch: int) -> Decision:
+    """The decision of a scripted close-and-lift step, which `GraspEnv.step` ignores: zero actions, no close, no
+    trigger."""
+    return Decision(jnp.zeros((batch, 6)), jnp.zeros((batch,), bool), jnp.zeros((batch,), bool))
+
+
+def _scripted_steps(env: GraspEnv, states: State, record: Recorder | None) -> tuple[State, Any]:
+    """`scripted_tail`, and the recorder's outputs of its steps (L, B, ...) (None without a recorder)."""
+    step = jax.vmap(functools.partial(env.step, observe=False))
+    decision = scripted_decision(states.done.shape[0])
+
+    def body(state, _):
+        next_state = step(state, decision.action)
+        return next_state, None if record is None else record(state, decision, next_state)
+
+    return jax.lax.scan(body, states, None, length=env.config.close_steps + env.config.lift_steps)
+
+
 def scripted_tail(env: GraspEnv, states: State) -> State:
     """Steps a batch (leading axis B) through the close-and-lift steps that follow its first `horizon` steps.
 
@@ -58,21 +76,22 @@ def scripted_tail(env: GraspEnv, states: State) -> State:
     skipped (`step(observe=False)`). The result equals stepping on with the camera, except for the observations,
     which keep their last values.
     """
-    step = jax.vmap(functools.partial(env.step, observe=False))
-    actions = jnp.zeros(states.done.shape + (6,))
-    states, _ = jax.lax.scan(lambda s, _: (step(s, actions), None), states, None,
-                             length=env.config.close_steps + env.config.lift_steps)
-    return states
+    return _scripted_steps(env, states, None)[0]
 
 
 def run(env: GraspEnv, states: State, keys: jax.Array, decide: Controller,
-        record: Recorder | None = None) -> tuple[State, Any]:
+        record: Recorder | None = None, record_tail: bool = False) -> tuple[State, Any]:
     """Runs B episodes from their reset `states` to the end (traceable; jit the caller).
 
     keys (horizon, 2): one per step (`step_keys`). Returns (final states, records): the recorder's outputs stacked
     time-major, (horizon, B, ...), or None without a recorder. Step t's decision and record see the state before
     it; finished envs stay frozen (`GraspEnv.step`), so their later rows repeat and callers mask them with
     `info["policy_step"]` of the state after the step.
+
+    `record_tail` (videos, which show every state): the recorder also sees the L = close_steps + lift_steps
+    scripted steps after the horizon (their decision is `scripted_decision`) and, last, the final states as a
+    step from themselves to themselves, so the records hold every state of the episodes in order:
+    (horizon + L + 1, B, ...).
     """
     if keys.shape[0] != env.config.horizon:
         raise ValueError(f"{keys.shape[0]} step keys for a horizon of {env.config.horizon}")
@@ -87,7 +106,11 @@ def run(env: GraspEnv, states: State, keys: jax.Array, decide: Controller,
         return next_state, None if record is None else record(state, decision, next_state)
 
     states, records = jax.lax.scan(body, shard_batch(states, batch), keys)
-    return scripted_tail(env, states), records
+    if record is None or not record_tail:
+        return scripted_tail(env, states), records
+    states, tail = _scripted_steps(env, states, record)
+    last = jax.tree.map(lambda x: x[None], record(states, scripted_decision(batch), states))
+    return states, jax.tree.map(lambda *parts: jnp.concatenate(parts), records, tail, last)
 
 
 def outcome(states: State) -> dict[str, jax.Array]:
@@ -99,6 +122,13 @@ def outcome(states: State) -> dict[str, jax.Array]:
 
 # (keys (B, 2), object ids (B,) int32) -> outputs with "success" (B,) and "steps" (B,) among them.
 BatchRunner = Callable[[jax.Array, jax.Array], dict[str, jax.Array]]
+
+
+def batch_episodes(num_objects: int, batch_size: int, seed: int, start: int = 0) -> tuple[np.ndarray, jax.Array]:
+    """The batch of `round_robin` that starts at episode `start`: object ids (B,) int, round-robin from
+    `start`, and reset keys (B, 2)."""
+    ids = np.arange(start, start + batch_size) % num_objects
+    return ids, jax.random.split(jax.random.fold_in(jax.random.PRNGKey(seed), start), batch_size)
 
 
 def round_robin(run_batch: BatchRunner, num_objects: int, episodes: int, batch_size: int, seed: int,
@@ -113,9 +143,8 @@ def round_robin(run_batch: BatchRunner, num_objects: int, episodes: int, batch_s
     """
     successes, counts, steps = np.zeros(num_objects), np.zeros(num_objects, int), []
     for start in range(0, episodes, batch_size):
-        ids = np.arange(start, start + batch_size) % num_objects
+        ids, keys = batch_episodes(num_objects, batch_size, seed, start)
         n = min(batch_size, episodes - start)
-        keys = jax.random.split(jax.random.fold_in(jax.random.PRNGKey(seed), start), batch_size)
         out = run_batch(keys, jnp.asarray(ids, jnp.int32))
         np.add.at(successes, ids[:n], np.asarray(out["success"])[:n])
         np.add.at(counts, ids[:n], 1)

@@ -41,6 +41,29 @@ def dart_action(key: jax.Array, step: jax.Array, expert_action: jax.Array, cfg: 
     return jnp.where(perturbed, noise, expert_action), perturbed
 
 
+def controller(expert: Expert, grasp_ids: jax.Array, dart: DartConfig = DartConfig(),
+               dart_prob: jax.Array | None = None, use_trigger: bool = False) -> rollout.Controller:
+    """The expert acting toward grasps `grasp_ids` (B,) (`Expert.ensure_grasps`), with DART as `dart` says; it
+    closes at its grasp, and the point-cloud trigger may close too only with `use_trigger`. The decision's extras:
+    goal (B, 7), at_grasp (B,), expert_action (B, 6) (before DART), perturbed (B,)."""
+    batch = grasp_ids.shape[0]
+
+    def decide(state, key) -> rollout.Decision:
+        expert_action, goal, at_grasp = jax.vmap(expert.act)(state, grasp_ids)
+        action, perturbed = jax.vmap(lambda k, s, a: dart_action(k, s, a, dart, dart_prob))(
+            jax.random.split(key, batch), state.info["step"], expert_action)
+        return rollout.Decision(action, at_grasp & ~perturbed, jnp.full(batch, use_trigger),
+                                {"goal": goal, "at_grasp": at_grasp, "expert_action": expert_action,
+                                 "perturbed": perturbed})
+
+    return decide
+
+
+def step_keys(keys: jax.Array, env: GraspEnv) -> jax.Array:
+    """(horizon, 2) step keys of the expert episodes whose reset keys are `keys` (B, 2)."""
+    return rollout.step_keys(jax.random.fold_in(keys[0], 7), env.config)
+
+
 def expert_episodes(env: GraspEnv, expert: Expert, keys: jax.Array, object_ids: jax.Array,
                     dart: DartConfig = DartConfig(), dart_prob: jax.Array | None = None,
                     use_trigger: bool = False) -> dict[str, jax.Array]:
@@ -57,14 +80,7 @@ def expert_episodes(env: GraspEnv, expert: Expert, keys: jax.Array, object_ids: 
     batch = keys.shape[0]
     state = jax.vmap(env.reset)(keys, object_ids)
     grasp_ids = expert.ensure_grasps(state, jnp.full((batch,), -1, jnp.int32))
-
-    def decide(state, key) -> rollout.Decision:
-        expert_action, goal, at_grasp = jax.vmap(expert.act)(state, grasp_ids)
-        action, perturbed = jax.vmap(lambda k, s, a: dart_action(k, s, a, dart, dart_prob))(
-            jax.random.split(key, batch), state.info["step"], expert_action)
-        return rollout.Decision(action, at_grasp & ~perturbed, jnp.full(batch, use_trigger),
-                                {"goal": goal, "at_grasp": at_grasp, "expert_action": expert_action,
-                                 "perturbed": perturbed})
+    decide = controller(expert, grasp_ids, dart, dart_prob, use_trigger)
 
     def record(state, decision, next_state):
         extras = decision.extras
@@ -75,7 +91,6 @@ def expert_episodes(env: GraspEnv, expert: Expert, keys: jax.Array, object_ids: 
                 "at_grasp": extras["at_grasp"] & (state.info["phase"] == POLICY) & ~state.done,
                 "goals": extras["goal"], "actions": decision.action, "expert_actions": extras["expert_action"]}
 
-    state, traj = rollout.run(env, state, rollout.step_keys(jax.random.fold_in(keys[0], 7), env.config), decide,
-                              record)
+    state, traj = rollout.run(env, state, step_keys(keys, env), decide, record)
     traj = jax.tree.map(lambda x: jnp.swapaxes(x, 0, 1), traj)
     return dict(traj, **rollout.outcome(state))

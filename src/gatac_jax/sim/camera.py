@@ -54,16 +54,13 @@ def ray_directions(config: CameraConfig) -> np.ndarray:
     return dirs.reshape(-1, 3).astype(np.float32)
 
 
-def capture(model: mjx.Model, data: mjx.Data, index: SceneIndex, config: CameraConfig) -> tuple[jax.Array, jax.Array]:
-    """Casts the camera's rays in the current state.
-
-    Returns (points (H*W, 3) hit points in the hand frame, m; hit (H*W,) True where the ray's first geom is the
-    target object within [near, far]). Points where hit is False are undefined (zeros).
-    """
+def _cast(model: mjx.Model, data: mjx.Data, index: SceneIndex, config: CameraConfig
+          ) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """Casts the camera's rays in the current state: (depth (H*W,) m along hand z to the first geom, -1 where
+    none; geom (H*W,) its id, -1 where none; dirs (H*W, 3) the hand-frame ray directions)."""
     hand_pos, hand_rot = data.xpos[index.hand_body], data.xmat[index.hand_body]
     dirs = jnp.asarray(ray_directions(config))
-    origin_hand = jnp.asarray(CAMERA_OFFSET)
-    origin = hand_pos + hand_rot @ origin_hand
+    origin = hand_pos + hand_rot @ jnp.asarray(CAMERA_OFFSET)
 
     def cast(direction):
         vec = hand_rot @ direction
@@ -76,10 +73,32 @@ def capture(model: mjx.Model, data: mjx.Data, index: SceneIndex, config: CameraC
         return jnp.where(slot_first, slot_depth, depth), jnp.where(slot_first, slot_geom, geom)
 
     depth, geom = jax.vmap(cast)(dirs)
+    return depth, geom, dirs
+
+
+def capture(model: mjx.Model, data: mjx.Data, index: SceneIndex, config: CameraConfig) -> tuple[jax.Array, jax.Array]:
+    """Casts the camera's rays in the current state.
+
+    Returns (points (H*W, 3) hit points in the hand frame, m; hit (H*W,) True where the ray's first geom is the
+    target object within [near, far]). Points where hit is False are undefined (zeros).
+    """
+    depth, geom, dirs = _cast(model, data, index, config)
     on_object = jnp.isin(geom, jnp.asarray(index.object_geoms))
     hit = on_object & (depth >= config.near) & (depth <= config.far)
-    points = origin_hand + jnp.where(hit, depth, 0.0)[:, None] * dirs
+    points = jnp.asarray(CAMERA_OFFSET) + jnp.where(hit, depth, 0.0)[:, None] * dirs
     return jnp.where(hit[:, None], points, 0.0), hit
+
+
+def depth_image(model: mjx.Model, data: mjx.Data, index: SceneIndex, config: CameraConfig
+                ) -> tuple[jax.Array, jax.Array]:
+    """The camera's whole image, not only its object points (videos of episodes): (depth (H, W) m along hand z
+    to the first geom of any kind, -1 where nothing lies within [near, far]; on_object (H, W) bool, the pixels
+    that `capture` keeps as object points). Row 0 is the image's top (hand +x), column 0 its left (hand -y)."""
+    depth, geom, _ = _cast(model, data, index, config)
+    seen = (geom >= 0) & (depth >= config.near) & (depth <= config.far)
+    on_object = seen & jnp.isin(geom, jnp.asarray(index.object_geoms))
+    shape = (config.height, config.width)
+    return jnp.where(seen, depth, -1.0).reshape(shape), on_object.reshape(shape)
 
 
 def parse_camera(text: str) -> CameraConfig | None:

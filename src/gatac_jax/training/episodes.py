@@ -138,13 +138,23 @@ def training_episodes(env: GraspEnv, expert: Expert, act: ActFn, keys: jax.Array
     return rows, mask.reshape(-1), stats
 
 
+def evaluation_step_keys(keys: jax.Array, env: GraspEnv) -> jax.Array:
+    """(horizon, 2) step keys of the evaluation episodes whose reset keys are `keys` (B, 2)."""
+    return rollout.step_keys(jax.random.fold_in(keys[0], 1), env.config)
+
+
 def policy_episodes(env: GraspEnv, act: ActFn, keys: jax.Array, object_ids: jax.Array) -> dict[str, jax.Array]:
     """Evaluation: the policy acts from the first step, the point-cloud trigger decides when to grasp.
 
     Returns `rollout.outcome`: per env success, fell, diverged, steps (policy steps taken) and reset_ok (B,).
+    `training/video.py` records the same episodes (same keys, same states) for videos.
     """
     keys, object_ids = shard_batch((keys, object_ids))
     state = jax.vmap(env.reset)(keys, object_ids)
-    state, _ = rollout.run(env, state, rollout.step_keys(jax.random.fold_in(keys[0], 1), env.config),
-                           lambda s, key: rollout.policy_decision(act(s.obs, key)))
+    state, _ = rollout.run(env, state, evaluation_step_keys(keys, env), policy_controller(act))
     return rollout.outcome(state)
+
+
+def policy_controller(act: ActFn) -> rollout.Controller:
+    """The learner acting from the first step: `act` on the observation, the trigger decides when to grasp."""
+    return lambda state, key: rollout.policy_decision(act(state.obs, key))

@@ -83,6 +83,13 @@ def make_act(config: TrainConfig, actor_params: Any, deterministic: bool,
     return act
 
 
+def make_goal(config: TrainConfig, actor_params: Any) -> episodes.GoalFn:
+    """The learner's predicted goal (the actor's goal head): obs -> (B, 7) [qw, qx, qy, qz, tx, ty, tz], the grasp
+    in the hand frame (m)."""
+    actor = config.agent_config().actor
+    return lambda obs: actor.apply(actor_params, obs["points"], obs["valid"], obs["remaining_steps"])[2]
+
+
 def run_key(config: TrainConfig) -> TrainConfig:
     """`config` with the fields that do not change the compiled programs of this module (the iteration, the policy
     evaluation) set to fixed values: a cache key under which runs that differ only in length (unless the learning
@@ -169,10 +176,7 @@ def member_iteration(trainer: "Trainer", carry: Carry, hyper: Hyper, warmup: jax
     object_ids = jax.random.randint(k_objects, (cfg.num_envs,), 0, trainer.env.num_objects)
     act = make_act(cfg, carry.agent.actor_params, deterministic=False, explore_noise=hyper.explore_noise)
 
-    def predict_goal(obs):
-        return trainer.agent_config.actor.apply(carry.agent.actor_params, obs["points"], obs["valid"],
-                                                obs["remaining_steps"])[2]
-
+    predict_goal = make_goal(cfg, carry.agent.actor_params)
     rows, mask, stats = episodes.training_episodes(
         trainer.env, trainer.expert, act, jax.random.split(k_episodes, cfg.num_envs), object_ids, expert_iteration,
         expert_init_max=cfg.expert_init_steps, dagger_steps=cfg.dagger_steps,
