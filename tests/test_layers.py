@@ -29,11 +29,12 @@ PREFIXES = {
     "gatac_jax.evaluate": "apps",
     "gatac_jax.sweep": "apps",
     "gatac_jax.bench": "apps",
+    "gatac_jax.render": "apps",
     "gatac_jax.expert.__main__": "apps",
 }
 # The entry points share cli.py but never import one another.
 ENTRY_POINTS = {"gatac_jax.train", "gatac_jax.evaluate", "gatac_jax.bench", "gatac_jax.sweep",
-                "gatac_jax.expert.__main__"}
+                "gatac_jax.render", "gatac_jax.expert.__main__"}
 # The learner sees observations and replay rows, not the simulator: of the layers below its own it may import
 # only these modules (the hand-frame geometry, the gripper's points, the env's action limits) and the base.
 LEARN_MAY_IMPORT = {"gatac_jax.sim.geometry", "gatac_jax.sim.gripper", "gatac_jax.config"}

@@ -4,7 +4,9 @@ Loads each run's latest orbax checkpoint (or --step), runs the deterministic pol
 point-cloud trigger decides when to grasp) for --episodes per object under each of --seeds evaluation seeds, and
 prints the paper's Table 1 layout: one row per object, one column per checkpoint, mean +- std over the seeds.
 Writes the table as markdown (--markdown) and CSV (--csv), and JSON (--json) in the expert gate's shape with a
-`std` beside each `success` (several checkpoints: {"checkpoints": {label: ...}}).
+`std` beside each `success` (several checkpoints: {"checkpoints": {label: ...}}), and a bar chart of the success
+per object with 95 % confidence intervals (--plot; by default next to the first of --markdown, --csv, --json that
+is given, as a .png of the same name).
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ from pathlib import Path
 
 from gatac_jax.cli import ArgumentParser, output_file, quiet_logging
 from gatac_jax.jax_setup import enable_compilation_cache
-from gatac_jax.training.evaluation import ACTORS, evaluate_run
+from gatac_jax.training.evaluation import ACTORS, evaluate_run, plot_success
 
 
 
@@ -40,6 +42,9 @@ def parse_args(argv):
     p.add_argument("--json", type=output_file, metavar="FILE", help="write the results as JSON")
     p.add_argument("--csv", type=output_file, metavar="FILE", help="write the table as CSV")
     p.add_argument("--markdown", type=output_file, metavar="FILE", help="write the table as markdown")
+    p.add_argument("--plot", type=output_file, metavar="FILE",
+                   help="write a bar chart per object with 95 %% intervals (default: beside the first table file, "
+                        ".png)")
     args = p.parse_args(argv)
     for name in ("episodes", "seeds", "num_envs"):
         value = getattr(args, name)
@@ -111,6 +116,11 @@ def main(argv=None) -> int:
                 writer.writerow([name] + [f"{r['objects'][name][k]:.4f}" for r in results.values()
                                           for k in ("success", "std")])
             writer.writerow(["mean"] + [f"{r[k]:.4f}" for r in results.values() for k in ("overall", "overall_std")])
+    plot = args.plot or next((f.with_suffix(".png") for f in (args.markdown, args.csv, args.json) if f), None)
+    if plot is not None:
+        plot_success(results, plot, f"success on {args.objects}: {args.episodes} episodes x {args.seeds} seeds "
+                                    "per object")
+        print(f"bar chart: {plot}")
     if args.json:
         payload = next(iter(results.values())) if len(results) == 1 else {"checkpoints": results}
         args.json.write_text(json.dumps(payload, indent=2) + "\n")

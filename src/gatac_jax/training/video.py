@@ -101,7 +101,8 @@ class ViewConfig:
 
 class OutsideView:
     """MuJoCo's offscreen renderer for an env's objects: one host model per object (the scene with that object
-    alone, whose qpos layout is the batched model's), one OpenGL context for all. Close it when done."""
+    alone, whose qpos layout is the batched model's: robot, then the object's free joint), one renderer at a
+    time. Close it when done."""
 
     def __init__(self, env: GraspEnv, view: ViewConfig = ViewConfig()):
         import mujoco
@@ -117,9 +118,12 @@ class OutsideView:
 
     def _model(self, object_id: int):
         if object_id not in self._models:
-            model = self.env.mj_model if self.env.num_objects == 1 else self._build(self.env.objects[object_id])[0]
+            model = self._build(self.env.objects[object_id])[0]
             if model.nq != self.env.mj_model.nq:
                 raise ValueError(f"object {object_id}: host model has nq {model.nq}, the env {self.env.mj_model.nq}")
+            # The scene's own lights leave the table dark from outside; a brighter headlight, on the host only.
+            model.vis.headlight.ambient[:] = 0.35
+            model.vis.headlight.diffuse[:] = 0.6
             self._models[object_id] = (model, self._mujoco.MjData(model))
         return self._models[object_id]
 
@@ -143,9 +147,9 @@ class OutsideView:
 
 
 class EpisodePainter:
-    """The frames of one recorded episode (`episode`) as RGB images of one size, 3 x width by 1.35 x height pixels
-    of its `ViewConfig`: outside view, depth image and cloud side by side over a line of text. Close it when
-    done (it holds a matplotlib figure)."""
+    """The frames of one recorded episode (`episode`) as RGB images of one size, `size` = about 3 x width by 1.35
+    x height pixels of its `ViewConfig` (both even): outside view, depth image and cloud side by side over a line
+    of text. Close it when done (it holds a matplotlib figure)."""
 
     def __init__(self, outside: OutsideView, ep: dict[str, np.ndarray], title: str, success: bool):
         import matplotlib
@@ -167,8 +171,9 @@ class EpisodePainter:
         self.near = cfg.camera.near if cfg.camera else 0.0
         self.far = min(cfg.camera.far, 1.0) if cfg.camera else 1.0
 
-        width_in, height_in = 3 * view.width / view.dpi, 1.35 * view.height / view.dpi
-        self.fig = plt.figure(figsize=(width_in, height_in), dpi=view.dpi)
+        # Even sides: H.264's 4:2:0 chroma needs them (an odd side would be padded or rescaled by the encoder).
+        self.size = (2 * round(1.5 * view.width), 2 * round(0.675 * view.height))
+        self.fig = plt.figure(figsize=(self.size[0] / view.dpi, self.size[1] / view.dpi), dpi=view.dpi)
         self.plt = plt
         self.ax_out = self.fig.add_axes((0.0, 0.12, 1 / 3, 0.70))
         self.ax_depth = self.fig.add_axes((1 / 3 + 0.01, 0.12, 1 / 3 - 0.02, 0.70))
@@ -193,14 +198,20 @@ class EpisodePainter:
     def _setup_cloud(self) -> None:
         ax, ep = self.ax_cloud, self.ep
         ax.set_title("cloud, hand frame (m)", fontsize=9, pad=0)
-        pts = ep["points"].astype(np.float32)[ep["valid"]]
-        grippers = [np.asarray(CONTROL_POINTS_ROTZ)[None], ep["expert_points"]]
+        # One box for the whole episode (a still view): the cloud's 1-99 % range (a stray point would squash the
+        # rest) and every gripper drawn whole, the hand's included.
+        pts = ep["points"].astype(np.float32)[ep["valid"]].reshape(-1, 3)
+        grippers = [np.asarray(CONTROL_POINTS_ROTZ), ep["expert_points"].reshape(-1, 3)]
         if "goal_points" in ep:
-            grippers.append(ep["goal_points"])
-        extent = np.concatenate([pts.reshape(-1, 3)] + [g.reshape(-1, 3) for g in grippers])
-        extent = np.stack(self._plotted(extent[np.all(np.isfinite(extent), axis=1)]), axis=-1)
-        lo, hi = np.percentile(extent, 1, axis=0), np.percentile(extent, 99, axis=0)
-        centre, half = (lo + hi) / 2, max(float(np.max(hi - lo)) / 2, 0.05) * 1.1
+            grippers.append(ep["goal_points"].reshape(-1, 3))
+        grippers = np.concatenate(grippers)
+        grippers = np.stack(self._plotted(grippers[np.all(np.isfinite(grippers), axis=1)]), axis=-1)
+        lo, hi = grippers.min(axis=0), grippers.max(axis=0)
+        if len(pts):
+            cloud = np.stack(self._plotted(pts), axis=-1)
+            lo = np.minimum(lo, np.percentile(cloud, 1, axis=0))
+            hi = np.maximum(hi, np.percentile(cloud, 99, axis=0))
+        centre, half = (lo + hi) / 2, max(float(np.max(hi - lo)) / 2, 0.05) * 1.05
         for setter, c in zip((ax.set_xlim, ax.set_ylim, ax.set_zlim), centre):
             setter(c - half, c + half)
         ax.set_box_aspect((1, 1, 1))
@@ -209,9 +220,11 @@ class EpisodePainter:
         ax.set_ylabel("z (approach)", fontsize=7, labelpad=-8)
         ax.set_zlabel("x", fontsize=7, labelpad=-8)
         ax.tick_params(labelsize=5, pad=0)
+        ax.locator_params(nbins=4)
         self.scatter = ax.scatter([], [], [], s=2, c="tab:orange", depthshade=False)
-        labels = {"hand": ("hand", "0.4"), "expert": ("expert goal", "tab:green"),
-                  "goal": ("predicted goal", "tab:blue")}
+        labels = {"hand": ("hand", "0.4"), "expert": ("expert goal", "tab:green")}
+        if "goal_points" in ep:
+            labels["goal"] = ("predicted goal", "tab:blue")
         self.lines = {name: [ax.plot([], [], [], color=colour, lw=2, label=label if i == 0 else None)[0]
                              for i in range(len(GRIPPER_LINES))] for name, (label, colour) in labels.items()}
         ax.legend(loc="upper left", fontsize=7, framealpha=0.6)
@@ -243,6 +256,17 @@ class EpisodePainter:
         return (f"frame {t:2d}  step {int(ep['step'][t]):2d}/{self.horizon}  {PHASES.get(phase, '?'):8s} {act}  "
                 f"{trigger}  {points}  {result}")
 
+    def panels(self) -> dict[str, tuple[slice, slice]]:
+        """Where each panel lies in a painted frame: {"outside" | "depth" | "cloud": (rows, columns)} pixel
+        slices of the axes' boxes."""
+        height = self.fig.canvas.get_width_height()[1]
+        out = {}
+        for name, ax in (("outside", self.ax_out), ("depth", self.ax_depth), ("cloud", self.ax_cloud)):
+            box = ax.get_window_extent()  # pixels from the bottom left
+            out[name] = (slice(int(height - box.y1) + 1, int(height - box.y0) - 1), slice(int(box.x0) + 1,
+                                                                                          int(box.x1) - 1))
+        return out
+
     def paint(self, t: int) -> np.ndarray:
         """Frame t (H, W, 3) uint8."""
         ep = self.ep
@@ -254,8 +278,7 @@ class EpisodePainter:
         if "goal_points" in ep:
             drawn["goal"] = ep["goal_points"][t]
         for name, lines in self.lines.items():
-            polylines = gripper_polylines(drawn[name]) if name in drawn else [np.zeros((0, 3))] * len(lines)
-            for line, poly in zip(lines, polylines):
+            for line, poly in zip(lines, gripper_polylines(drawn[name])):
                 line.set_data_3d(*self._plotted(poly))
         self.text.set_text(self._status(t))
         self.fig.canvas.draw()
@@ -269,18 +292,22 @@ class EpisodePainter:
 
 
 def write_video(images: list[np.ndarray], mp4: Path | None, gif: Path | None, fps: float = 4.0) -> None:
-    """Writes frames (each (H, W, 3) uint8, one size) as an H.264 MP4 and / or a looping GIF at `fps`."""
+    """Writes frames (each (H, W, 3) uint8, one size, even sides as `EpisodePainter`'s) as an H.264 MP4 and / or
+    a looping GIF at `fps`."""
+    import warnings
+
     import imageio.v2 as imageio
     import imageio.v3 as iio
 
     if mp4 is not None:
-        # macro_block_size 1 keeps the size as is; H.264's 4:2:0 needs even sides, which the painter's are not
-        # always, so pad by a pixel where needed instead of letting ffmpeg rescale.
-        height, width = images[0].shape[:2]
-        pad = ((0, height % 2), (0, width % 2), (0, 0))
-        with imageio.get_writer(mp4, fps=fps, codec="libx264", quality=7, macro_block_size=1,
-                                ffmpeg_log_level="error") as writer:
-            for image in images:
-                writer.append_data(np.pad(image, pad))
+        with warnings.catch_warnings():
+            # imageio-ffmpeg starts ffmpeg by subprocess (fork and exec at once), which Python 3.12 warns about in
+            # any process whose JAX runs threads; nothing runs between the fork and the exec, so nothing can hang.
+            warnings.filterwarnings("ignore", message=r"os\.fork\(\) was called", category=RuntimeWarning)
+            # macro_block_size 2 keeps an even size as it is (the default, 16, would rescale most frames).
+            with imageio.get_writer(mp4, fps=fps, codec="libx264", quality=7, macro_block_size=2,
+                                    ffmpeg_log_level="error") as writer:
+                for image in images:
+                    writer.append_data(image)
     if gif is not None:
         iio.imwrite(gif, np.stack(images), extension=".gif", duration=int(round(1000 / fps)), loop=0)
