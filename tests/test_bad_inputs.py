@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from gatac_jax import bench, evaluate, train
+from gatac_jax import bench, evaluate, render, train
 from gatac_jax.training import checkpoint
 from gatac_jax.training.config import with_preset
 
@@ -33,7 +33,7 @@ def _gate(argv):
 
 
 MAINS = {"gatac_jax.train": train.main, "gatac_jax.evaluate": evaluate.main, "gatac_jax.expert": _gate,
-         "gatac_jax.bench": bench.main}
+         "gatac_jax.bench": bench.main, "gatac_jax.render": render.main}
 
 
 def table_rows() -> list[tuple]:

@@ -147,7 +147,7 @@ def policy_episodes(env: GraspEnv, act: ActFn, keys: jax.Array, object_ids: jax.
     """Evaluation: the policy acts from the first step, the point-cloud trigger decides when to grasp.
 
     Returns `rollout.outcome`: per env success, fell, diverged, steps (policy steps taken) and reset_ok (B,).
-    `training/video.py` records the same episodes (same keys, same states) for videos.
+    `video.record_episodes` runs these episodes too (the same reset and step keys), recording every state.
     """
     keys, object_ids = shard_batch((keys, object_ids))
     state = jax.vmap(env.reset)(keys, object_ids)

@@ -1,10 +1,10 @@
 """Videos of episodes: recorded inside the compiled, batched rollout, rendered on the host afterwards.
 
-`record_episodes` runs B episodes of the learner's deterministic policy (the evaluation's episodes: the same
-reset and step keys as `episodes.policy_episodes`, so the same states) or of the expert (the gate's: no DART, it
-closes at its grasp), through the one episode loop (`rollout.run` with `record_tail`), and keeps every state's
-frame data (`env.frames.frame`), the step's action, the learner's predicted goal and the expert's goal as the
-gripper's 6 control points in the hand frame.
+`record_episodes` runs B episodes of the learner's deterministic policy (the evaluation's episodes: the reset
+and step keys of `episodes.policy_episodes`, so its states, up to the float rounding of a program that also
+records) or of the expert (the gate's: no DART, it closes at its grasp), through the one episode loop
+(`rollout.run` with `record_tail`), and keeps every state's frame data (`env.frames.frame`), the step's action,
+the learner's predicted goal and the expert's goal as the gripper's 6 control points in the hand frame.
 
 On the host, `EpisodePainter` turns one recorded episode into RGB frames, side by side: an outside view from
 MuJoCo's offscreen renderer (`mujoco.Renderer`, OpenGL through EGL on a headless machine: `jax_setup` sets
