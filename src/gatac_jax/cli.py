@@ -39,6 +39,20 @@ def output_file(text: str) -> Path:
     return path
 
 
+def output_folder(text: str) -> Path:
+    """An argparse type: a folder to write into, which exists or can be made (its parent exists and is
+    writable), and which is not a file."""
+    path = Path(text)
+    if path.exists() and not path.is_dir():
+        raise argparse.ArgumentTypeError(f"{text} exists and is not a folder")
+    existing = path if path.exists() else path.parent
+    if not existing.is_dir():
+        raise argparse.ArgumentTypeError(f"folder {existing} does not exist (for {text})")
+    if not os.access(existing, os.W_OK):
+        raise argparse.ArgumentTypeError(f"folder {existing} is not writable (for {text})")
+    return path
+
+
 def _shown(value: Any) -> str:
     """A default as --help shows it."""
     if isinstance(value, bool):

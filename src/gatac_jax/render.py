@@ -18,23 +18,8 @@ import sys
 import time
 from pathlib import Path
 
-from gatac_jax.cli import ArgumentParser, quiet_logging
+from gatac_jax.cli import ArgumentParser, output_folder, quiet_logging
 from gatac_jax.jax_setup import enable_compilation_cache
-
-
-def output_dir(text: str) -> Path:
-    """An argparse type: a folder to write into, existing or creatable (its parent exists and is writable)."""
-    import os
-
-    path = Path(text)
-    if path.exists() and not path.is_dir():
-        raise argparse.ArgumentTypeError(f"{text} exists and is not a folder")
-    existing = path if path.exists() else path.parent
-    if not existing.is_dir():
-        raise argparse.ArgumentTypeError(f"folder {existing} does not exist (for {text})")
-    if not os.access(existing, os.W_OK):
-        raise argparse.ArgumentTypeError(f"folder {existing} is not writable (for {text})")
-    return path
 
 
 def view_size(text: str) -> tuple[int, int]:
@@ -58,7 +43,7 @@ def parse_args(argv):
     p.add_argument("--scale", type=float, help="mesh units -> metres, for mesh paths")
     p.add_argument("--episodes", type=int, default=2, help="episodes, round-robin over the objects (default 2)")
     p.add_argument("--seed", type=int, default=0, help="the episodes' seed (default 0)")
-    p.add_argument("--out", type=output_dir, required=True, metavar="DIR", help="folder for the videos")
+    p.add_argument("--out", type=output_folder, required=True, metavar="DIR", help="folder for the videos")
     p.add_argument("--size", type=view_size, default=(320, 240), metavar="WxH",
                    help="pixels of the outside view; the frame is 3 W wide (default 320x240)")
     p.add_argument("--fps", type=float, default=4.0, help="frames per second (default 4; an action is 0.15 s)")

@@ -96,3 +96,23 @@ def test_the_bar_chart_has_a_bar_and_an_interval_per_object_and_run(tmp_path, ru
     png = tmp_path / "success.png"
     plot_success(results, png, "test")
     assert png.stat().st_size > 10_000
+
+
+def test_evaluate_writes_its_bar_chart_beside_its_json_or_where_plot_says(tmp_path, monkeypatch, capsys):
+    import jax.numpy as jnp
+
+    from gatac_jax import evaluate
+    from gatac_jax.training import checkpoint
+    from gatac_jax.training.config import with_preset
+
+    run = tmp_path / "run"
+    checkpoint.save(run, 10, {"a": jnp.zeros(2)}, with_preset("cpu"), {"iteration": 10})  # only its config is read
+    names = [f"obj{i}" for i in range(9)]
+    fake = _result([0.1 * i for i in range(9)], episodes=90)
+    fake["objects"] = dict(zip(names, fake["objects"].values()))
+    monkeypatch.setattr(evaluate, "evaluate_run", lambda *args: fake)
+    assert evaluate.main(["--checkpoint", str(run), "--json", str(tmp_path / "table.json")]) == 0
+    assert (tmp_path / "table.png").stat().st_size > 10_000
+    assert evaluate.main(["--checkpoint", str(run), "--plot", str(tmp_path / "bars.png")]) == 0
+    assert (tmp_path / "bars.png").stat().st_size > 10_000
+    assert "bar chart: " in capsys.readouterr().out
