@@ -2,8 +2,8 @@
 # Population throughput on the device machine (issue 17): the cpu preset's first ITERATIONS iterations (the warm-up
 # and ITERATIONS - 1 with updates) for one member alone, then for the 15 members of Table 1's GA-TAC columns
 # (q 1.0, 1.2, 1.5, 1.8, 2.0 x seeds 0, 1, 2) in one vmapped program, the second with a jax.profiler trace of two
-# of its iterations. Per-iteration wall times land in each member's timing.csv; this copies them, the logs and the
-# trace to OUTDIR.
+# of its iterations. Per-iteration wall times land in each member's timing.csv; this copies them (one file per run),
+# the logs and the trace to OUTDIR.
 # Usage (repo root, device machine): bash experiments/gpu_sweep.sh OUTDIR [ITERATIONS (default 4)] [SWEEP_ARGS...]
 set -uo pipefail
 out=${1:?OUTDIR}
@@ -15,8 +15,9 @@ nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv
 python3 -c "import jax, mujoco; print('jax', jax.__version__, 'mujoco', mujoco.__version__, jax.devices())"
 updates=$(python3 -c "from gatac_jax.training.config import TrainConfig; print(($iterations - 1) * TrainConfig().updates_per_iteration)")
 common=(--algo tac --updates "$updates" --eval-every 0 --no-table --no-progress --vectorise yes "$@")
-copy_timings() {  # NAME: each member's timing.csv so far (a call cut short keeps what was measured)
-  for m in runs/"$1"/*/; do cp "$m/timing.csv" "$out/$1.$(basename "$m").timing.csv" 2>/dev/null; done
+copy_timings() {  # NAME: every member's timing.csv so far, in one file (a call cut short keeps what was measured;
+  # the device tool returns only a few files per call, so one per member would be cut)
+  for m in runs/"$1"/*/; do echo "== $(basename "$m")"; cat "$m/timing.csv" 2>/dev/null; done > "$out/$1.timings.txt"
 }
 run() {  # NAME SWEEP_ARGS...
   local name=$1; shift
