@@ -1,14 +1,38 @@
-"""On-device ring-buffer replay with compact point storage (jittable `add` and `sample`).
+"""On-device ring-buffer replay with compact point storage (jittable `add` and `sample`), in two layouts that
+sample the same batches.
 
 Each row is one transition: the observation and the next observation (points as float16 in the hand frame,
-validity masks as bool), actions, labels and flags (see `losses.py` for the field meanings). Storing the next
-observation explicitly doubles the point storage but keeps a row self-contained, which is what lets a batch of
-environments that finish at different times write rows independently.
+validity masks as bool), actions, labels and flags (see `losses.py` for the field meanings). `sample` returns every
+`transition_spec` field, whichever layout stores them.
 
-Bytes per transition at N = 1024 points: 2 x (1024 x 3 x 2 B + 1024 B) = 14,336 B of points and masks, plus
-~124 B of scalars and vectors: about 14.5 KB (`transition_bytes`). The cpu preset also stores both clouds' PointNet++
-grouping (int16 indices and flags, 2 x 1,200 B: 16.8 KB a row), since recomputing it dominated a CPU update. 24 GiB of host memory hold ~1.7M transitions,
-80 GB of GPU memory ~5.5M (before anything else uses it); GA-DDPG keeps 2 x 500k.
+**copy** (`Replay`, `TrainConfig.replay_layout`'s default): every row stores its next observation as a copy,
+so a row is self-contained. Bytes per transition at N = 1024 points: 2 x (1024 x 3 x 2 B + 1024 B) = 14,336 B of
+points and masks, plus 96 B of scalars and vectors (+32 B with `objects`): 14,432 B, 14,464 B with objects
+(`transition_bytes`). The cpu preset also stores both clouds' PointNet++ grouping (int16 indices and flags,
+2 x 1,200 B: 16,832 B a row, 16,864 B with objects), since recomputing it dominated a CPU update.
+
+**linked** (`LinkedReplay`): the clouds (points, one validity flag per cloud, the grouping if stored) live in a
+table of C + F clouds beside the C transition rows. Cloud i < C is the observation of transition slot i; a
+row's next observation is a reference (`next`, int32) to the cloud of the episode's next row, which the same
+`add` wrote (the rows come time-major, T x B: row r's successor is row r + B, `add`'s `envs`), or, where there is
+no such row (an episode's last row, a successor the mask drops, or one whose cloud differs), to one of F
+"final" clouds C + j, a ring of its own (default F = C / 8, `FINALS_PER_ROW`). The validity mask is one bool
+per cloud because `pointcloud.regularise` makes it so (every entry is count > 0); `sample` broadcasts it back.
+Bytes per transition at N = 1024, with F = C / 8: its cloud 6,144 + 1 B, the reference 4 B, its share of the
+final clouds and their owners (6,145 + 4) / 8 = 768.6 B, so 6,917.6 B of clouds (the points of one cloud alone
+are 6,144 B), and the 96 B of scalars and vectors (+32 B with `objects`): 7,013.6 B, 7,045.6 B with objects (the
+paper preset's rows; copy: 14,464 B, 2.05x more), 8,395.6 B with objects and the grouping (the cpu preset's;
+copy: 16,864 B). 80 GB of GPU memory hold ~11.4M paper-preset transitions (copy: ~5.5M), before the networks and
+the env batch take their share; GA-DDPG's 2 x 500k take 7.0 GB (copy: 14.5 GB).
+
+A linked buffer samples exactly the copy layout's batch for the same rows, masks and key (the same slots, the
+same `jax.random.randint` draw, every field bitwise; `tests/learn/test_replay.py`) as long as (a) no final cloud
+is overwritten while the row that refers to it is still in the buffer (F must exceed the episodes in the buffer:
+C / 8 holds episodes of 8 rows on average; the cpu preset's runs average ~22) and (b) every stored
+validity mask is all-True or all-False. `LinkedReplay.lost` counts the rows that break either (the trainer logs
+it as `replay_lost`); those rows' next observation (or mask) then differs from the copy layout's. All of an
+episode's last rows are terminal in training (`episodes.training_episodes`), so their next observation only
+enters the TD target times (1 - terminal) = 0. Both layouts assume an `add` writes at most C rows.
 """
 
 from __future__ import annotations
@@ -59,9 +83,53 @@ def transition_spec(num_points: int, encoder: PointNetConfig | None = None, obje
     return spec
 
 
-def transition_bytes(num_points: int, encoder: PointNetConfig | None = None, objects: bool = False) -> int:
-    return sum(int(np.prod(shape, dtype=np.int64)) * np.dtype(dtype).itemsize
-               for shape, dtype in transition_spec(num_points, encoder, objects).values())
+LAYOUTS = ("copy", "linked")  # TrainConfig.replay_layout
+# A linked buffer's final clouds per transition slot (`init`'s default F = C / 8).
+FINALS_PER_ROW = 8
+
+
+def cloud_spec(num_points: int, encoder: PointNetConfig | None = None
+               ) -> dict[str, tuple[tuple[int, ...], np.dtype]]:
+    """A linked buffer's fields of one cloud: points, one validity flag, the grouping with `encoder`."""
+    spec = {"points": ((num_points, 3), jnp.float16), "valid": ((), jnp.bool_)}
+    if encoder is not None:
+        spec.update(group_spec(encoder))
+    return spec
+
+
+def linked_row_spec(num_points: int, encoder: PointNetConfig | None = None, objects: bool = False
+                    ) -> dict[str, tuple[tuple[int, ...], np.dtype]]:
+    """A linked buffer's per-transition fields: `transition_spec` without both clouds, with `next`, the cloud index
+    of the next observation."""
+    clouds = cloud_spec(num_points, encoder)
+    spec = {k: v for k, v in transition_spec(num_points, encoder, objects).items()
+            if k not in clouds and k.removeprefix("next_") not in clouds}
+    spec["next"] = ((), jnp.int32)
+    return spec
+
+
+def default_finals(capacity: int) -> int:
+    """F, a linked buffer's final clouds, for C = capacity transitions."""
+    return max(1, capacity // FINALS_PER_ROW)
+
+
+def _bytes(spec: dict[str, tuple[tuple[int, ...], np.dtype]]) -> int:
+    return sum(int(np.prod(shape, dtype=np.int64)) * np.dtype(dtype).itemsize for shape, dtype in spec.values())
+
+
+def transition_bytes(num_points: int, encoder: PointNetConfig | None = None, objects: bool = False,
+                     layout: str = "copy") -> float:
+    """Bytes per transition of a full buffer: a copy row's; a linked row, its cloud and its share (1 / 8) of the
+    final clouds and their bookkeeping (an int32 each)."""
+    if layout == "copy":
+        return _bytes(transition_spec(num_points, encoder, objects))
+    cloud = _bytes(cloud_spec(num_points, encoder))
+    return _bytes(linked_row_spec(num_points, encoder, objects)) + cloud + (cloud + 4) / FINALS_PER_ROW
+
+
+def buffer_bytes(replay: "Replay | LinkedReplay") -> int:
+    """Bytes of every array of a buffer (one member's)."""
+    return sum(int(np.prod(leaf.shape, dtype=np.int64)) * np.dtype(leaf.dtype).itemsize for leaf in jax.tree.leaves(replay))
 
 
 @jax.tree_util.register_dataclass
@@ -78,18 +146,33 @@ class Replay:
         return next(iter(self.data.values())).shape[0]
 
 
-def init(capacity: int, num_points: int, encoder: PointNetConfig | None = None, objects: bool = False) -> Replay:
-    """An empty buffer; with `encoder`, rows also hold both clouds' grouping, with `objects` the row's object
-    (`transition_spec`)."""
+def init(capacity: int, num_points: int, encoder: PointNetConfig | None = None, objects: bool = False,
+         layout: str = "copy", finals: int | None = None) -> "Replay | LinkedReplay":
+    """An empty buffer of `layout` (`LAYOUTS`; linked: with `finals` final clouds, default `default_finals`); with
+    `encoder`, rows also hold both clouds' grouping, with `objects` the row's object (`transition_spec`)."""
     if capacity < 1:
         raise ValueError(f"replay capacity must be >= 1, got {capacity}")
+    if layout == "linked":
+        return _init_linked(capacity, num_points, encoder, objects, finals)
+    if layout != "copy":
+        raise ValueError(f"replay layout must be one of {LAYOUTS}, got {layout!r}")
     spec = transition_spec(num_points, encoder, objects)
     data = {k: jnp.zeros((capacity,) + shape, dtype) for k, (shape, dtype) in spec.items()}
     return Replay(data, jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32))
 
 
-def add(replay: Replay, rows: dict[str, jax.Array], mask: jax.Array | None = None) -> Replay:
-    """Writes the rows (leading axis R) where mask (R,) is True, in order, wrapping around the ring."""
+def add(replay: "Replay | LinkedReplay", rows: dict[str, jax.Array], mask: jax.Array | None = None,
+        envs: int | None = None) -> "Replay | LinkedReplay":
+    """Writes the rows (leading axis R) where mask (R,) is True, in order, wrapping around the ring. A linked
+    buffer needs `envs`: the rows are time-major (T x B, B = envs), so that row r + B is row r's next step."""
+    if isinstance(replay, LinkedReplay):
+        if envs is None:
+            raise ValueError("a linked replay's add needs envs (rows are time-major, T x envs)")
+        return _add_linked(replay, rows, mask, envs)
+    return _add_copy(replay, rows, mask)
+
+
+def _add_copy(replay: Replay, rows: dict[str, jax.Array], mask: jax.Array | None = None) -> Replay:
     first = jax.tree.leaves(rows)[0]
     num = first.shape[0]
     mask = jnp.ones(num, bool) if mask is None else mask
@@ -101,13 +184,16 @@ def add(replay: Replay, rows: dict[str, jax.Array], mask: jax.Array | None = Non
                   jnp.minimum(replay.size + written, replay.capacity))
 
 
-def sample(replay: Replay, key: jax.Array, batch_size: int) -> dict[str, jax.Array]:
+def sample(replay: "Replay | LinkedReplay", key: jax.Array, batch_size: int) -> dict[str, jax.Array]:
     """Uniform rows with replacement, points back in float32. An empty buffer returns row 0 (zeros)."""
+    if isinstance(replay, LinkedReplay):
+        return _sample_linked(replay, key, batch_size)
     idx = jax.random.randint(key, (batch_size,), 0, jnp.maximum(replay.size, 1))
     return {k: (v[idx].astype(jnp.float32) if v.dtype == jnp.float16 else v[idx]) for k, v in replay.data.items()}
 
 
-def sample_mixture(expert: Replay, online: Replay, key: jax.Array, batch_size: int) -> dict[str, jax.Array]:
+def sample_mixture(expert: "Replay | LinkedReplay", online: "Replay | LinkedReplay", key: jax.Array,
+                   batch_size: int) -> dict[str, jax.Array]:
     """GA-DDPG's batch: half from the expert buffer, half from the online buffer (all expert while online is empty)."""
     k_e, k_o, k_f = jax.random.split(key, 3)
     half = batch_size // 2
@@ -116,3 +202,123 @@ def sample_mixture(expert: Replay, online: Replay, key: jax.Array, batch_size: i
     fallback = sample(expert, k_f, half)
     from_online = jax.tree.map(lambda o, f: jnp.where(online.size > 0, o, f), from_online, fallback)
     return jax.tree.map(lambda a, b: jnp.concatenate([a, b]), from_expert, from_online)
+
+
+
+# ------------------------------------------------------------------ linked layout
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class LinkedReplay:
+    """The linked layout (module docstring). data: field -> (C, ...) per-transition arrays (`linked_row_spec`),
+    `next` among them; clouds: field -> (C + F, ...) (`cloud_spec`): cloud i < C is slot i's observation, C + j
+    final cloud j; insert, size: as `Replay`'s; final_insert: the next final cloud to write; final_owner (F,):
+    the ordinal of the transition whose next observation final cloud j is (-1: none yet); written: transitions
+    written so far (the next one's ordinal; int32, so 2^31 of them); lost: rows written whose sample may differ
+    from the copy layout's (a final cloud overwritten while its row stayed, or a mixed validity mask)."""
+
+    data: dict[str, jax.Array]
+    clouds: dict[str, jax.Array]
+    insert: jax.Array
+    size: jax.Array
+    final_insert: jax.Array
+    final_owner: jax.Array
+    written: jax.Array
+    lost: jax.Array
+
+    @property
+    def capacity(self) -> int:
+        return self.data["next"].shape[0]
+
+    @property
+    def finals(self) -> int:
+        return self.final_owner.shape[0]
+
+
+def _init_linked(capacity: int, num_points: int, encoder: PointNetConfig | None, objects: bool,
+                 finals: int | None) -> LinkedReplay:
+    finals = default_finals(capacity) if finals is None else finals
+    if finals < 1:
+        raise ValueError(f"a linked replay needs >= 1 final cloud, got {finals}")
+    data = {k: jnp.zeros((capacity,) + shape, dtype)
+            for k, (shape, dtype) in linked_row_spec(num_points, encoder, objects).items()}
+    clouds = {k: jnp.zeros((capacity + finals,) + shape, dtype)
+              for k, (shape, dtype) in cloud_spec(num_points, encoder).items()}
+    zero = jnp.zeros((), jnp.int32)
+    return LinkedReplay(data, clouds, zero, zero, zero, jnp.full((finals,), -1, jnp.int32), zero, zero)
+
+
+def _bits(x: jax.Array) -> jax.Array:
+    """x as integers to compare exactly: a float's bit pattern (NaN equals itself, -0 differs from 0)."""
+    if jnp.issubdtype(x.dtype, jnp.floating):
+        return jax.lax.bitcast_convert_type(x, {2: jnp.uint16, 4: jnp.uint32, 8: jnp.uint64}[x.dtype.itemsize])
+    return x
+
+
+def _add_linked(replay: LinkedReplay, rows: dict[str, jax.Array], mask: jax.Array | None,
+                envs: int) -> LinkedReplay:
+    """`add` for a linked buffer: the same slots as `_add_copy`; row r's next observation refers to row r + envs's
+    cloud where that row is written too and its observation is bitwise the same, else goes into the final ring."""
+    cap, fin = replay.capacity, replay.finals
+    num = jax.tree.leaves(rows)[0].shape[0]
+    mask = jnp.ones(num, bool) if mask is None else mask
+    offsets = jnp.cumsum(mask) - 1
+    slots = jnp.where(mask, (replay.insert + offsets) % cap, cap)  # OOB -> dropped, as in _add_copy
+    written = jnp.sum(mask).astype(jnp.int32)
+
+    def cloud(prefix):
+        out = {}
+        for k, v in replay.clouds.items():
+            x = rows[prefix + k]
+            out[k] = (x[:, 0] if k == "valid" else x).astype(v.dtype)
+        return out
+
+    obs, nxt = cloud(""), cloud("next_")
+    uniform = (jnp.all(rows["valid"] == rows["valid"][:, :1], axis=1)
+               & jnp.all(rows["next_valid"] == rows["next_valid"][:, :1], axis=1))
+    succ = jnp.arange(num) + envs
+    linked = mask & (succ < num)
+    succ = jnp.minimum(succ, num - 1)
+    linked = linked & mask[succ]
+    for k in obs:
+        same = _bits(obs[k][succ]) == _bits(nxt[k])
+        linked = linked & jnp.all(same.reshape(num, -1), axis=1)
+    final = mask & ~linked
+    final_offsets = jnp.cumsum(final) - 1
+    final_slots = jnp.where(final, (replay.final_insert + final_offsets) % fin, fin)
+    next_ref = jnp.where(linked, slots[succ], cap + final_slots)
+
+    data = {k: v.at[slots].set((next_ref if k == "next" else rows[k]).astype(v.dtype), mode="drop")
+            for k, v in replay.data.items()}
+    drop = cap + fin
+    obs_at = jnp.where(mask, slots, drop)
+    final_at = jnp.where(final, cap + final_slots, drop)
+    clouds = {k: v.at[obs_at].set(obs[k], mode="drop").at[final_at].set(nxt[k], mode="drop")
+              for k, v in replay.clouds.items()}
+
+    # A final cloud overwritten while the row it belongs to stays in the buffer is lost to that row.
+    after = replay.written + written
+    owner = replay.final_owner[jnp.minimum(final_slots, fin - 1)]
+    overwritten = final & (owner >= 0) & (owner >= after - cap)
+    num_final = jnp.sum(final).astype(jnp.int32)
+    lost = (jnp.sum(overwritten) + jnp.maximum(num_final - fin, 0) + jnp.sum(mask & ~uniform)).astype(jnp.int32)
+    final_owner = replay.final_owner.at[final_slots].set(replay.written + offsets.astype(jnp.int32), mode="drop")
+    return LinkedReplay(data, clouds, (replay.insert + written) % cap, jnp.minimum(replay.size + written, cap),
+                        (replay.final_insert + num_final) % fin, final_owner, after, replay.lost + lost)
+
+
+def _sample_linked(replay: LinkedReplay, key: jax.Array, batch_size: int) -> dict[str, jax.Array]:
+    """`sample` for a linked buffer: the copy layout's draw of slots, both clouds gathered by reference."""
+    idx = jax.random.randint(key, (batch_size,), 0, jnp.maximum(replay.size, 1))
+    out = {k: v[idx] for k, v in replay.data.items() if k != "next"}
+    num_points = replay.clouds["points"].shape[1]
+    for prefix, at in (("", idx), ("next_", replay.data["next"][idx])):
+        for k, v in replay.clouds.items():
+            x = v[at]
+            if k == "points":
+                x = x.astype(jnp.float32)
+            elif k == "valid":
+                x = jnp.broadcast_to(x[:, None], (batch_size, num_points))
+            out[prefix + k] = x
+    return out
