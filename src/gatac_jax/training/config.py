@@ -24,6 +24,7 @@ from gatac_jax.learn.augment import MODES as AUGMENT_MODES
 from gatac_jax.learn.losses import ALGOS, Hyper, LossConfig
 from gatac_jax.learn.networks import log_std_upper
 from gatac_jax.learn.pointnet2 import PRESETS
+from gatac_jax.learn.replay import LAYOUTS as REPLAY_LAYOUTS
 from gatac_jax.sim.camera import parse_camera
 
 POLICY_GOALS = ("expert", "nearest")  # TrainConfig.policy_goals
@@ -83,7 +84,7 @@ FIELDS_ADDED_LATER: dict[str, Any] = {"trigger_z": [0.06, 0.11], "normalise": Fa
                                        "dense_context": False, "dense_moments": False, "max_std": None,
                                        "tau": 1e-4, "hard_update_interval": 3000,
                                        "entropy_in_target": True, "critic_init_scale": None,
-                                       "lr_schedule": "ga-ddpg", "schedule_seed": None}
+                                       "lr_schedule": "ga-ddpg", "schedule_seed": None, "replay_layout": "copy"}
 
 
 def option(default: Any, help: str, **cli: Any) -> Any:
@@ -192,6 +193,9 @@ class TrainConfig:
     updates_per_episode: float = option(30 / 7, "gradient updates per collected episode (GA-DDPG's: "
                                                 f"{GA_DDPG_UPDATES} per {GA_DDPG_WORKERS})")
     replay_capacity: int = option(30_000, "transitions per buffer (expert and online)")
+    replay_layout: str = option("copy", "copy (each row stores its next observation) or linked (a reference to the "
+                                        "next row's cloud: half the bytes, the same batches; `learn/replay.py`)",
+                                choices=REPLAY_LAYOUTS)
     store_groups: bool = option(True, "rows keep both clouds' PointNet++ grouping, computed once "
                                       "(`replay.group_spec`)")
     store_objects: bool = option(True, "rows keep their object's id and pose in the hand frame "
@@ -289,6 +293,8 @@ class TrainConfig:
              f"trigger-z must be MIN MAX with 0 <= MIN < MAX, got {self.trigger_z}")
         need(self.policy_goals in POLICY_GOALS,
              f"policy-goals must be one of {', '.join(POLICY_GOALS)}; got {self.policy_goals!r}")
+        need(self.replay_layout in REPLAY_LAYOUTS,
+             f"replay-layout must be one of {', '.join(REPLAY_LAYOUTS)}; got {self.replay_layout!r}")
         need(self.augment in AUGMENT_MODES, f"augment must be one of {', '.join(AUGMENT_MODES)}; got {self.augment!r}")
         need(self.goal_set_margin >= 0, f"goal-set-margin must be >= 0, got {self.goal_set_margin}")
         need(not self.teacher_forcing or self.goal_conditioned, "teacher-forcing needs --goal-conditioned")

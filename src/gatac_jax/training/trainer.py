@@ -98,8 +98,10 @@ def run_key(config: TrainConfig) -> TrainConfig:
 
 
 def evaluator_key(config: TrainConfig) -> TrainConfig:
-    """`run_key` for a `PolicyEvaluator` alone: the policy's program does not read the learning-rate schedule."""
-    return dataclasses.replace(run_key(config), updates=1, lr_schedule="ga-ddpg")
+    """`run_key` for a `PolicyEvaluator` alone: the policy's program reads neither the learning-rate schedule nor
+    the replay's layout."""
+    return dataclasses.replace(run_key(config), updates=1, lr_schedule="ga-ddpg",
+                               replay_layout=TrainConfig.__dataclass_fields__["replay_layout"].default)
 
 
 def init_carry(config: TrainConfig) -> Carry:
@@ -107,9 +109,10 @@ def init_carry(config: TrainConfig) -> Carry:
     key, k_agent = jax.random.split(jax.random.PRNGKey(config.seed))
     n = config.env_config().num_points
     encoder = PRESETS[config.preset] if config.store_groups else None
-    carry = Carry(agent=agent.init(k_agent, config.agent_config(), n),
-                  expert_buffer=replay.init(config.replay_capacity, n, encoder, config.store_objects),
-                  online_buffer=replay.init(config.replay_capacity, n, encoder, config.store_objects),
+    buffers = [replay.init(config.replay_capacity, n, encoder, config.store_objects, config.replay_layout)
+               for _ in range(2)]
+    carry = Carry(agent=agent.init(k_agent, config.agent_config(), n), expert_buffer=buffers[0],
+                  online_buffer=buffers[1],
                   key=key, iteration=jnp.zeros((), jnp.int32))
     # Targets start as the very arrays of the online parameters; the iteration donates its carry, and XLA
     # refuses to donate one buffer twice, so every leaf gets its own.
@@ -191,8 +194,8 @@ def member_iteration(trainer: "Trainer", carry: Carry, hyper: Hyper, warmup: jax
 
     expert_buffer, online_buffer = jax.lax.cond(
         expert_iteration,
-        lambda: (replay.add(carry.expert_buffer, rows, mask), carry.online_buffer),
-        lambda: (carry.expert_buffer, replay.add(carry.online_buffer, rows, mask)))
+        lambda: (replay.add(carry.expert_buffer, rows, mask, cfg.num_envs), carry.online_buffer),
+        lambda: (carry.expert_buffer, replay.add(carry.online_buffer, rows, mask, cfg.num_envs)))
 
     def learn(train_state):
         def one(train_state, key):
@@ -227,6 +230,8 @@ def member_iteration(trainer: "Trainer", carry: Carry, hyper: Hyper, warmup: jax
         "updates_done": train_state.step.astype(jnp.float32),
         **{"loss/" + k: v for k, v in update_metrics.items()},
     }
+    if cfg.replay_layout == "linked":  # rows whose samples may differ from the copy layout's (`replay.LinkedReplay`)
+        metrics["replay_lost"] = (expert_buffer.lost + online_buffer.lost).astype(jnp.float32)
     return Carry(train_state, expert_buffer, online_buffer, key, carry.iteration + 1), metrics
 
 
