@@ -43,8 +43,8 @@ from gatac_jax.training.config import HYPER_FIELDS, TrainConfig
 @dataclasses.dataclass(frozen=True)
 class Carry:
     agent: agent.TrainState
-    expert_buffer: replay.Replay
-    online_buffer: replay.Replay
+    expert_buffer: replay.Replay | replay.LinkedReplay  # TrainConfig.replay_layout
+    online_buffer: replay.Replay | replay.LinkedReplay
     key: jax.Array  # raw uint32 (2,) PRNG key
     iteration: jax.Array  # () int32: iterations completed
 
