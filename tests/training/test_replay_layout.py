@@ -1,5 +1,7 @@
 """`--replay-layout linked` trains exactly as the copy layout: the same rows, batches, losses and parameters, on
-the tiny configuration of test_training.py, long enough for the expert buffer's ring to wrap."""
+the tiny configuration of test_training.py, long enough for the expert buffer's ring to wrap. Slow: it compiles
+two iterations (one per layout) and runs 60; 8.5 min niced with both in the persistent cache on a 2-core machine
+busy with a training run (2026-12-20), 78 min from cold there."""
 
 import dataclasses
 
