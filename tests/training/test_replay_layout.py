@@ -1,7 +1,7 @@
 """`--replay-layout linked` trains exactly as the copy layout: the same rows, batches, losses and parameters, on
-the tiny configuration of test_training.py, long enough for the expert buffer's ring to wrap. Slow: it compiles
-two iterations (one per layout) and runs 60; 8.5 min niced with both in the persistent cache on a 2-core machine
-busy with a training run (2026-12-20), 78 min from cold there."""
+the tiny configuration of test_training.py. The ring's wrap-around is tested row for row in
+tests/learn/test_replay.py; this test checks the trainer's wiring. It compiles the linked layout's iteration (the
+copy layout's is test_training's program) and runs 2 x 12 iterations."""
 
 import dataclasses
 
@@ -14,7 +14,7 @@ from gatac_jax.learn import replay
 from gatac_jax.training import loop
 from gatac_jax.training.trainer import init_carry, run_key, schedule_key
 
-ITERATIONS = 30  # ~24 rows an iteration, half of them expert ones: the 300-row expert buffer wraps
+ITERATIONS = 12  # ~24 rows an iteration, half of them expert ones: the 300-row buffers fill about halfway
 
 
 def run(config):
@@ -37,7 +37,6 @@ def test_a_linked_replay_trains_exactly_like_the_copy_layout(monkeypatch):
     assert isinstance(linked_carry.expert_buffer, replay.LinkedReplay)
     assert [m.pop("replay_lost") for m in linked_metrics] == [0.0] * ITERATIONS
     assert linked_metrics == copy_metrics
-    assert int(linked_carry.expert_buffer.written) > config.replay_capacity  # the ring wrapped
     for a, b in zip(jax.tree.leaves(copy_carry.agent), jax.tree.leaves(linked_carry.agent)):
         assert np.asarray(a).tobytes() == np.asarray(b).tobytes()
     for name in ("expert_buffer", "online_buffer"):
