@@ -77,7 +77,7 @@ def test_a_member_keeps_the_uniform_average_of_its_actor_over_the_iterations_fro
     config, _, _ = checkpoint.load_config(run)
     at = {step: checkpoint.restore_carry(run, init_carry(config), step) for step in (2, 3)}
     for average, online in zip(jax.tree.leaves(at[2].actor_average), jax.tree.leaves(at[2].agent.actor_params)):
-        np.testing.assert_array_equal(average, online)
+        np.testing.assert_allclose(average, online, rtol=1e-5, atol=1e-9)  # a + (p - a) / 1: p up to rounding
     leaves = zip(jax.tree.leaves(at[3].actor_average), jax.tree.leaves(at[2].agent.actor_params),
                  jax.tree.leaves(at[3].agent.actor_params))
     changed = 0

@@ -54,8 +54,8 @@ class Carry:
 
 def running_average(average: Any, params: Any, completed: jax.Array, start: int) -> Any:
     """The average of `params` over the ends of iterations start, start + 1, ..., completed (1-based, `completed`
-    () int32 the count so far), updated from the one over start..completed-1; `params` itself while completed <=
-    start."""
+    () int32 the count so far), updated from the one over start..completed-1; `params` itself (up to float
+    rounding: a + (p - a) / 1) while completed <= start."""
     n = jnp.maximum(completed - start + 1, 1).astype(jnp.float32)
     return jax.tree.map(lambda a, p: a + (p - a) / n, average, params)
 
