@@ -1,0 +1,39 @@
+#!/usr/bin/env bash
+# Table 1 of the cpu preset on the device machine (issue 17 item 7), in the background so that it outlives the
+# device tool's 10-minute calls: GA-TAC's 15 members (q 1.0-2.0 x seeds 0-2) in one vmapped program, evaluated
+# (30 episodes x 3 evaluation seeds per YCB proxy), then GA-DDPG's and BC's populations, after which the resumed
+# sweep writes the whole table. Each step's log and the results so far land in LOGDIR; `poll` copies them, packed
+# as one archive (the tool returns only a few files), to OUTDIR.
+# Usage (repo root, device machine):
+#   bash experiments/gpu_table1.sh start LOGDIR          # returns at once; the sweep runs on under setsid
+#   bash experiments/gpu_table1.sh poll LOGDIR OUTDIR S   # waits up to S seconds for the end, then copies
+set -uo pipefail
+cmd=${1:?start or poll}
+logs=${2:?LOGDIR}
+sweep=(--q 1.0,1.2,1.5,1.8,2.0 --seeds 0,1,2 --no-progress --vectorise yes --out runs/table1)
+case $cmd in
+start)
+  mkdir -p "$logs"
+  source experiments/device_setup.sh
+  nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv > "$logs/gpu.txt"
+  python3 -c "import jax, mujoco; print('jax', jax.__version__, 'mujoco', mujoco.__version__, jax.devices())" >> "$logs/gpu.txt"
+  export PYTHONUNBUFFERED=1
+  setsid nohup bash -c "
+    /usr/bin/time -v python3 -m gatac_jax.sweep --algo tac ${sweep[*]} > $logs/tac.log 2>&1; echo tac exit \$? >> $logs/status
+    /usr/bin/time -v python3 -m gatac_jax.sweep --algo tac,ddpg,bc --resume ${sweep[*]} > $logs/all.log 2>&1; echo all exit \$? >> $logs/status
+    nvidia-smi --query-gpu=memory.used --format=csv >> $logs/gpu.txt" > /dev/null 2>&1 &
+  echo started
+  ;;
+poll)
+  out=${3:?OUTDIR}
+  limit=${4:?seconds}
+  end=$((SECONDS + limit))
+  while [ $SECONDS -lt $end ] && ! grep -q "all exit" "$logs/status" 2>/dev/null; do sleep 5; done
+  cat "$logs/status" 2>/dev/null
+  tail -n 3 "$logs"/*.log
+  # the members' small files: metrics, timings, configs, evaluations, and the table
+  tar czf "$out/table1_results.tgz" "$logs" $(ls runs/table1/table1.* runs/table1/success_vs_q.png \
+    runs/table1/*/{metrics.csv,timing.csv,config.json,table_eval.json} 2>/dev/null)
+  ls -la "$out"
+  ;;
+esac
