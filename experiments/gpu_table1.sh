@@ -3,7 +3,8 @@
 # device tool's 10-minute calls: GA-TAC's 15 members (q 1.0-2.0 x seeds 0-2) in one vmapped program, evaluated
 # (30 episodes x 3 evaluation seeds per YCB proxy), then GA-DDPG's and BC's populations, after which the resumed
 # sweep writes the whole table. Each step's log and the results so far land in LOGDIR; `poll` copies them, packed
-# as one archive (the tool returns only a few files), to OUTDIR.
+# as one archive (the tool returns only a few files), to OUTDIR. Last, a jax.profiler trace of a 2-member population's
+# iterations 3-4 (issue 17 item 5), summarised by experiments/trace_summary.py.
 # Usage (repo root, device machine):
 #   bash experiments/gpu_table1.sh start LOGDIR          # returns at once; the sweep runs on under setsid
 #   bash experiments/gpu_table1.sh poll LOGDIR OUTDIR S   # waits up to S seconds for the end, then copies
@@ -21,18 +22,22 @@ start)
   setsid nohup bash -c "
     /usr/bin/time -v python3 -m gatac_jax.sweep --algo tac ${sweep[*]} > $logs/tac.log 2>&1; echo tac exit \$? >> $logs/status
     /usr/bin/time -v python3 -m gatac_jax.sweep --algo tac,ddpg,bc --resume ${sweep[*]} > $logs/all.log 2>&1; echo all exit \$? >> $logs/status
-    nvidia-smi --query-gpu=memory.used --format=csv >> $logs/gpu.txt" > /dev/null 2>&1 &
+    nvidia-smi --query-gpu=memory.used --format=csv >> $logs/gpu.txt
+    timeout 420 python3 -m gatac_jax.sweep --algo tac --q 1.5,2.0 --seeds 0 --updates 411 --eval-every 0 --no-table \
+      --no-progress --vectorise yes --profile $logs/trace --out runs/profile > $logs/profile.log 2>&1
+    echo profile exit \$? >> $logs/status
+    python3 experiments/trace_summary.py $logs/trace > $logs/trace_summary.txt 2>&1" > /dev/null 2>&1 &
   echo started
   ;;
 poll)
   out=${3:?OUTDIR}
   limit=${4:?seconds}
   end=$((SECONDS + limit))
-  while [ $SECONDS -lt $end ] && ! grep -q "all exit" "$logs/status" 2>/dev/null; do sleep 5; done
+  while [ $SECONDS -lt $end ] && ! grep -q "profile exit" "$logs/status" 2>/dev/null; do sleep 5; done
   cat "$logs/status" 2>/dev/null
   tail -n 3 "$logs"/*.log
   # the members' small files: metrics, timings, configs, evaluations, and the table
-  tar czf "$out/table1_results.tgz" "$logs" $(ls runs/table1/table1.* runs/table1/success_vs_q.png \
+  tar czf "$out/table1_results.tgz" --exclude=trace "$logs" $(ls runs/table1/table1.* runs/table1/success_vs_q.png \
     runs/table1/*/{metrics.csv,timing.csv,config.json,table_eval.json} 2>/dev/null)
   ls -la "$out"
   ;;
