@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
 # Table 1 of the cpu preset on the device machine (issue 17 item 7), in the background so that it outlives the
-# device tool's 10-minute calls: GA-TAC's 15 members (q 1.0-2.0 x seeds 0-2) in one vmapped program, evaluated
-# (30 episodes x 3 evaluation seeds per YCB proxy), then GA-DDPG's and BC's populations, after which the resumed
-# sweep writes the whole table. Each step's log and the results so far land in LOGDIR; `poll` copies them, packed
+# device tool's 10-minute calls: GA-TAC's 15 members (q 1.0-2.0 x seeds 0-2) in one vmapped program, GA-DDPG's and
+# BC's 3 members in two more, the three side by side, each member evaluated at its end (30 episodes x 3 evaluation
+# seeds per YCB proxy); then a resumed sweep of all three, which trains nothing more, writes the whole table. Each step's log and the results so far land in LOGDIR; `poll` copies them, packed
 # as one archive (the tool returns only a few files), to OUTDIR. Last, a jax.profiler trace of a 2-member population's
 # iterations 3-4 (issue 17 item 5), summarised by experiments/trace_summary.py.
 # Usage (repo root, device machine):
@@ -19,9 +19,17 @@ start)
   nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv > "$logs/gpu.txt"
   python3 -c "import jax, mujoco; print('jax', jax.__version__, 'mujoco', mujoco.__version__, jax.devices())" >> "$logs/gpu.txt"
   export PYTHONUNBUFFERED=1
+  # The three populations run side by side: their compiles (minutes of host CPU each) overlap on the machine's
+  # cores, and their small kernels share the card. Each process takes a fixed share of the GPU memory instead of
+  # JAX's default 75 %, which would leave the others none.
   setsid nohup bash -c "
-    /usr/bin/time -v python3 -m gatac_jax.sweep --algo tac ${sweep[*]} > $logs/tac.log 2>&1; echo tac exit \$? >> $logs/status
-    /usr/bin/time -v python3 -m gatac_jax.sweep --algo tac,ddpg,bc --resume ${sweep[*]} > $logs/all.log 2>&1; echo all exit \$? >> $logs/status
+    for algo in tac ddpg bc; do
+      case \$algo in tac) fraction=0.5;; *) fraction=0.2;; esac
+      XLA_PYTHON_CLIENT_MEM_FRACTION=\$fraction /usr/bin/time -v python3 -m gatac_jax.sweep --algo \$algo ${sweep[*]} \
+        > $logs/\$algo.log 2>&1 && echo \$algo exit 0 >> $logs/status || echo \$algo exit \$? >> $logs/status &
+    done
+    wait
+    python3 -m gatac_jax.sweep --algo tac,ddpg,bc --resume ${sweep[*]} > $logs/all.log 2>&1; echo all exit \$? >> $logs/status
     nvidia-smi --query-gpu=memory.used --format=csv >> $logs/gpu.txt
     timeout 420 python3 -m gatac_jax.sweep --algo tac --q 1.5,2.0 --seeds 0 --updates 411 --eval-every 0 --no-table \
       --no-progress --vectorise yes --profile $logs/trace --out runs/profile > $logs/profile.log 2>&1
