@@ -212,12 +212,24 @@ def test_runs_that_differ_only_in_traced_or_schedule_fields_share_one_program_ke
     for static in ({"num_envs": base.num_envs + 1}, {"algo": "ddpg"}, {"batch_size": 8},
                    {"hard_update_interval": 7}, {"expert_ratio": 0.3}):
         assert run_key(dataclasses.replace(base, **static)) != run_key(base), static
-    # A cosine schedule ends at the run's last update, so there the length is part of the program.
-    cosine = dataclasses.replace(base, lr_schedule="cosine")
-    assert run_key(dataclasses.replace(cosine, updates=7)) != run_key(cosine)
-    assert run_key(dataclasses.replace(cosine, seed=3, q=1.8)) == run_key(cosine)
-    assert run_key(cosine).agent_config().total_updates == cosine.updates_in_run == 55 * 137
-    assert evaluator_key(dataclasses.replace(cosine, updates=7)) == evaluator_key(base)  # the policy reads no rate
+    # The cosine and wsd schedules end at the run's last update, so there the length is part of the program.
+    for schedule in ("cosine", "wsd"):
+        ending = dataclasses.replace(base, lr_schedule=schedule)
+        assert run_key(dataclasses.replace(ending, updates=7)) != run_key(ending)
+        assert run_key(dataclasses.replace(ending, seed=3, q=1.8)) == run_key(ending)
+        assert run_key(ending).agent_config().total_updates == ending.updates_in_run == 55 * 137
+        assert evaluator_key(dataclasses.replace(ending, updates=7)) == evaluator_key(base)  # the policy reads no rate
+
+
+def test_the_wsd_schedule_holds_the_rate_then_decays_it_linearly_to_zero_over_the_last_fifth():
+    from gatac_jax.learn.agent import learning_rates
+
+    config = dataclasses.replace(with_preset("cpu", lr_schedule="wsd", updates=1000).agent_config(),
+                                 total_updates=1000)
+    encoder, head = learning_rates(config, 3e-3, 9e-4)
+    for count, fraction in ((0, 1.0), (500, 1.0), (800, 1.0), (900, 0.5), (950, 0.25), (1000, 0.0)):
+        assert float(encoder(count)) == pytest.approx(3e-3 * fraction, rel=1e-6, abs=1e-12), count
+        assert float(head(count)) == pytest.approx(9e-4 * fraction, rel=1e-6, abs=1e-12), count
 
 
 def test_the_lr_schedule_reaches_the_agent_and_older_runs_keep_ga_ddpgs():

@@ -4,7 +4,8 @@ Optimisers follow GA-DDPG (`ga_ddpg.md` §5.5): the PointNet encoders use Adam a
 8k/16k/30k/50k/70k/90k updates; the MLP heads use Adam(W) at 3e-4 (eps 1e-5, weight decay 1e-5) decayed x0.5 at
 20k/40k/60k/80k, the critic heads with gradient-norm clipping at 0.5 (the rates are `Hyper`'s defaults and the
 paper preset's; the cpu preset starts at 3x both, see `TrainConfig.aux_weight`); `AgentConfig.lr_schedule`
-"cosine" replaces the step decays with a cosine decay to 0 over the run. The rates and tau are traced
+"cosine" replaces the step decays with a cosine decay to 0 over the run, "wsd" with a constant rate and a linear
+decay to 0 over the run's last `WSD_DECAY_FRACTION`. The rates and tau are traced
 (`losses.Hyper`): the schedules' shapes are static, their scale is an argument of the update. GA-DDPG never steps the critic
 encoder's schedule, a bug; here both encoders decay. Targets: the actor heads and the critic's Q1 and goal heads are
 Polyak-averaged with tau every update; the Q2 head is copied every `hard_update_interval` updates (GA-DDPG's
@@ -27,9 +28,14 @@ from gatac_jax.learn.networks import Actor, Critic, log_std_upper
 from gatac_jax.learn.pointnet2 import PRESETS
 
 
-# Learning-rate schedules (`optimizer`): GA-DDPG's step decays at fixed update counts, or a cosine decay to 0 over
-# the run's `total_updates`.
-LR_SCHEDULES = ("ga-ddpg", "cosine")
+# Learning-rate schedules (`optimizer`): GA-DDPG's step decays at fixed update counts, a cosine decay to 0 over
+# the run's `total_updates`, or "wsd" (warm-up-stable-decay without the warm-up): the rate held, then decayed
+# linearly to 0 over the run's last WSD_DECAY_FRACTION, so that the early updates keep the full rate (the cosine
+# halves the mean rate of a run) while the last ones settle the policy. The two that end at the run's last update
+# make its length part of the compiled update (`trainer.run_key`).
+LR_SCHEDULES = ("ga-ddpg", "cosine", "wsd")
+LENGTH_DEPENDENT_SCHEDULES = ("cosine", "wsd")
+WSD_DECAY_FRACTION = 0.2
 
 
 @dataclasses.dataclass(frozen=True)
@@ -46,7 +52,7 @@ class AgentConfig:
     max_std: float | None = None  # upper bound of the policy's std before the tanh (None: TAC's, e^2)
     critic_init_scale: float | None = None  # the Q output layers' initial scale (`Critic`; None: Xavier, GA-DDPG's)
     lr_schedule: str = "ga-ddpg"  # one of LR_SCHEDULES (`optimizer`)
-    total_updates: int = 80_000  # the run's length in updates, where "cosine" reaches 0
+    total_updates: int = 80_000  # the run's length in updates, where "cosine" and "wsd" reach 0
 
     def __post_init__(self):
         if self.preset not in PRESETS:
@@ -101,10 +107,15 @@ def learning_rates(config: AgentConfig, encoder_lr: jax.Array | float = 1.0,
 
     `config.lr_schedule` "ga-ddpg": GA-DDPG's step decays, the encoders' rate x0.3 at 8k, 16k, 30k, 50k, 70k and 90k
     updates, the heads' x0.5 at 20k, 40k, 60k and 80k; "cosine": both from their rate to 0 over
+    `config.total_updates`; "wsd": both at their rate, then linearly to 0 over the last `WSD_DECAY_FRACTION` of
     `config.total_updates`.
     """
     if config.lr_schedule == "cosine":
         encoder_shape = head_shape = optax.cosine_decay_schedule(1.0, config.total_updates)
+    elif config.lr_schedule == "wsd":
+        decay = max(1, round(WSD_DECAY_FRACTION * config.total_updates))
+        encoder_shape = head_shape = optax.join_schedules(
+            [optax.constant_schedule(1.0), optax.linear_schedule(1.0, 0.0, decay)], [config.total_updates - decay])
     else:
         encoder_shape = optax.piecewise_constant_schedule(1.0, {b: 0.3 for b in (8_000, 16_000, 30_000, 50_000,
                                                                                    70_000, 90_000)})

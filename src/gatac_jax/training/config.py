@@ -125,11 +125,13 @@ class TrainConfig:
     encoder_lr: float = option(3e-3, f"Adam learning rate of the PointNet++ encoders {_ga_ddpg('encoder_lr')}")
     head_lr: float = option(9e-4, f"AdamW learning rate of the MLP heads {_ga_ddpg('head_lr')}")
     # "ga-ddpg": its step decays at fixed update counts (8k, 16k, ... for the encoders; 20k, 40k, ... for the heads),
-    # which a 6.5k-update run never reaches; "cosine": from the rates above to 0 over `updates`.
+    # which a 6.5k-update run never reaches; "cosine": from the rates above to 0 over `updates`; "wsd": held, then
+    # linearly to 0 over the last 20 % of `updates` (`agent.WSD_DECAY_FRACTION`).
     lr_schedule: str = option("ga-ddpg", "learning-rate decay of both networks: ga-ddpg (its steps: the encoders' "
-                                         "at 8k, 16k, ... updates, the heads' at 20k, 40k, ...) or cosine (to 0 "
-                                         "at the run's last update; a resumed run with other --updates changes "
-                                         "its schedule)", choices=LR_SCHEDULES)
+                                         "at 8k, 16k, ... updates, the heads' at 20k, 40k, ...), cosine (to 0 "
+                                         "at the run's last update) or wsd (held, then linearly to 0 over the "
+                                         "run's last 20 %); a resumed run with other --updates changes the last "
+                                         "two", choices=LR_SCHEDULES)
     # GA-DDPG: the actor and Q1 heads Polyak-averaged with tau 1e-4 every update, the Q2 head copied every 3000
     # updates, over 80k updates: ~8 time constants and ~27 copies per run; the paper preset's. The cpu preset's 5e-3
     # and 200 give its 6.5k updates ~33 time constants and ~32 copies.
@@ -341,7 +343,7 @@ class TrainConfig:
 
     @property
     def updates_in_run(self) -> int:
-        """The updates a run does: `updates` rounded up to whole iterations (the cosine schedule ends there)."""
+        """The updates a run does: `updates` rounded up to whole iterations (the cosine and wsd schedules end there)."""
         return (self.iterations - self.warmup_iterations) * self.updates_per_iteration
 
     @property

@@ -33,6 +33,7 @@ from gatac_jax.env.grasp import GraspEnv
 from gatac_jax.expert.policy import Expert, ExpertConfig
 from gatac_jax.jax_setup import shard_batch
 from gatac_jax.learn import agent, losses, replay
+from gatac_jax.learn.agent import LENGTH_DEPENDENT_SCHEDULES
 from gatac_jax.learn.losses import Hyper
 from gatac_jax.learn.pointnet2 import PRESETS
 from gatac_jax.training import episodes
@@ -107,9 +108,9 @@ def run_key(config: TrainConfig) -> TrainConfig:
     rate's schedule depends on it), checkpoint schedule, seeds (they enter as PRNG keys: the carry's and the
     schedule's) or the traced hyper-parameters (`HYPER_FIELDS`, `TrainConfig.hyper`) share one `Trainer` or
     `PolicyEvaluator`, and so one trace and one compile."""
-    # The cosine schedule reaches 0 at the run's last update (`TrainConfig.updates_in_run`, from `updates`), a
+    # The cosine and wsd schedules reach 0 at the run's last update (`TrainConfig.updates_in_run`, from `updates`), a
     # constant of the compiled update.
-    updates = config.updates if config.lr_schedule == "cosine" else 1
+    updates = config.updates if config.lr_schedule in LENGTH_DEPENDENT_SCHEDULES else 1
     placeholders = {name: TrainConfig.__dataclass_fields__[name].default for name in HYPER_FIELDS}
     return dataclasses.replace(config, updates=updates, eval_episodes=1, checkpoint_every=1, seed=0,
                                schedule_seed=None, **placeholders)
