@@ -207,7 +207,7 @@ def test_targets_follow_at_tau_and_the_q2_head_is_copied_every_interval(tau, int
         np.testing.assert_allclose(critic["params"]["q2_0"]["kernel"], 1.0 if copied else 0.0)
 
 
-@pytest.mark.parametrize("schedule", ["ga-ddpg", "cosine"])
+@pytest.mark.parametrize("schedule", ["ga-ddpg", "cosine", "wsd"])
 def test_adams_steps_follow_the_lr_schedule(schedule):
     # Under a constant gradient Adam's bias-corrected step is the learning rate itself, so the parameters' change
     # per update reads the schedule off the optimiser as the update step runs it.
@@ -221,7 +221,9 @@ def test_adams_steps_follow_the_lr_schedule(schedule):
         updates, state = opt.update(grads, state, params)
         steps.append([-float(updates["params"][k]["w"][0]) for k in ("encoder", "mean")])
     t = np.arange(9)
-    factor = 0.5 * (1 + np.cos(np.pi * t / 8)) if schedule == "cosine" else np.ones(9)
+    factor = {"cosine": 0.5 * (1 + np.cos(np.pi * t / 8)),
+              "wsd": np.clip((8 - t) / round(agent.WSD_DECAY_FRACTION * 8), 0, 1),  # held to 6, then 0 at 8
+              "ga-ddpg": np.ones(9)}[schedule]
     np.testing.assert_allclose(np.asarray(steps), np.stack([1e-2 * factor, 4e-3 * factor], 1), rtol=1e-3, atol=1e-7)
 
 

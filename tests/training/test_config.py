@@ -204,7 +204,7 @@ def test_runs_that_differ_only_in_traced_or_schedule_fields_share_one_program_ke
     # the traced and compiled iteration; anything static must not.
     from gatac_jax.training.trainer import evaluator_key, run_key
 
-    base = with_preset("cpu")
+    base = with_preset("cpu", lr_schedule="ga-ddpg")  # a schedule that does not end at the run's last update
     same = dataclasses.replace(base, seed=3, schedule_seed=5, q=1.8, alpha=1e38, lam=0.5, tau=0.5, aux_weight=2.0,
                                encoder_lr=1e-5, head_lr=1e-5, explore_noise=0.3, dagger_prob=0.1, updates=7,
                                eval_episodes=2, checkpoint_every=9)
@@ -235,7 +235,7 @@ def test_the_wsd_schedule_holds_the_rate_then_decays_it_linearly_to_zero_over_th
 def test_the_lr_schedule_reaches_the_agent_and_older_runs_keep_ga_ddpgs():
     mine = with_preset("cpu", lr_schedule="cosine", updates=1234)  # 10 iterations of 137 updates
     assert (mine.agent_config().lr_schedule, mine.agent_config().total_updates) == ("cosine", 10 * 137)
-    assert with_preset("cpu").lr_schedule == "ga-ddpg"
+    assert (with_preset("cpu").lr_schedule, with_preset("paper").lr_schedule) == ("wsd", "ga-ddpg")
     older = TrainConfig.from_dict({k: v for k, v in mine.to_dict().items() if k != "lr_schedule"})
     assert older.lr_schedule == "ga-ddpg"
     with pytest.raises(ValueError, match="lr-schedule"):

@@ -20,7 +20,11 @@ from gatac_jax.training.trainer import init_carry, run_key, schedule_key
 # 3 training shapes (the 4th has no grasp), 4 envs, an 8x8 camera, 6 policy steps: one iteration is ~1 s.
 TINY = ["--objects", "train", "--object-count", "4", "--num-envs", "4", "--camera", "8x8", "--horizon", "6",
         "--batch-size", "16", "--updates-per-episode", "1", "--replay-capacity", "300", "--eval-every", "2",
-        "--eval-episodes", "9", "--checkpoint-every", "2", "--no-progress"]
+        "--eval-episodes", "9", "--checkpoint-every", "2", "--no-progress",
+        # GA-DDPG's step schedule, constant over these runs: the tests extend runs with --resume and more --updates
+        # and compare them with runs of that length in one go, which a schedule that ends at the run's last update
+        # (the cpu default wsd) cannot repeat; and the tests' runs of different lengths share one compile.
+        "--lr-schedule", "ga-ddpg"]
 UPDATES_SHORT, UPDATES_LONG = 8, 16  # 4 updates per iteration after 1 warm-up iteration: 3 and 5 iterations
 
 

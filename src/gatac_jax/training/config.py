@@ -65,7 +65,7 @@ PRESET_DEFAULTS: dict[str, dict[str, Any]] = {
     # GA-DDPG's scale: its encoder, 112x112 camera, batch 256, 500k-transition buffers, 80k updates.
     # A GPU groups a batch in well under a millisecond, so its 2 x 500k rows do not store the grouping (+37 KB each).
     "paper": {"num_envs": 256, "batch_size": 256, "camera": "112x112", "replay_capacity": 500_000,
-              "updates": 80_000, "store_groups": False, **GA_DDPG},
+              "updates": 80_000, "store_groups": False, "lr_schedule": "ga-ddpg", **GA_DDPG},
 }
 
 # The fields that are traced (`losses.Hyper`, every one a TrainConfig field of the same name).
@@ -125,9 +125,12 @@ class TrainConfig:
     encoder_lr: float = option(3e-3, f"Adam learning rate of the PointNet++ encoders {_ga_ddpg('encoder_lr')}")
     head_lr: float = option(9e-4, f"AdamW learning rate of the MLP heads {_ga_ddpg('head_lr')}")
     # "ga-ddpg": its step decays at fixed update counts (8k, 16k, ... for the encoders; 20k, 40k, ... for the heads),
-    # which a 6.5k-update run never reaches; "cosine": from the rates above to 0 over `updates`; "wsd": held, then
-    # linearly to 0 over the last 20 % of `updates` (`agent.WSD_DECAY_FRACTION`).
-    lr_schedule: str = option("ga-ddpg", "learning-rate decay of both networks: ga-ddpg (its steps: the encoders' "
+    # which a 7.5k-update run never reaches (the paper preset's); "cosine": from the rates above to 0 over
+    # `updates` (worse in a cpu run: it halves the mean rate); "wsd", the cpu default: held, then linearly to 0 over
+    # the last 20 % of `updates` (`agent.WSD_DECAY_FRACTION`). Against GA-DDPG's steps, the same two runs up to the
+    # decay's start, it lifted YCB success from 64.7 % / 55.7 % to 67.2 % / 62.6 % (seeds 0 / 1; docs/results.md).
+    # Beyond GA-DDPG.
+    lr_schedule: str = option("wsd", "learning-rate decay of both networks: ga-ddpg (its steps: the encoders' "
                                          "at 8k, 16k, ... updates, the heads' at 20k, 40k, ...), cosine (to 0 "
                                          "at the run's last update) or wsd (held, then linearly to 0 over the "
                                          "run's last 20 %); a resumed run with other --updates changes the last "
