@@ -1,8 +1,17 @@
-"""Named object sets ("train", "ycb", a mesh path) with an on-disk cache of everything costly to build.
+"""Named object sets ("train", "ycb", a mesh path, or a comma-separated list of them) with an on-disk cache of
+everything costly to build.
 
-The cache file of a set holds its object specs and their grasp sets (`grasps.py`); it is keyed by the set's
-recipe and `CACHE_VERSION`, written atomically (a temporary file renamed into place), and rebuilt when missing or
-unreadable. The folder is `$GATAC_JAX_CACHE/objects` (default `~/.cache/gatac_jax/objects`).
+Caches live in `$GATAC_JAX_CACHE/objects` (default `~/.cache/gatac_jax/objects`); every file is written atomically
+(a temporary file renamed into place), rebuilt when missing or unreadable, and named with `CACHE_VERSION`:
+
+- the procedural and proxy sets' grasp sets (`grasps.py`), one file per set (`train-n500-s0-grasps-v1.npz`);
+- per mesh file, keyed by its bytes and the scale (not by its name or folder, `mesh_key`): the imported object
+  with its convex decomposition (`meshfile-<hash>-v1.json`) and its grasp set (`meshfile-<hash>-grasps-v1.npz`).
+  A second run on a folder, or on another folder holding some of the same files, imports and samples nothing
+  it has seen. Each entry is written as soon as it is built, so an interrupted first run keeps what it did.
+
+Building them runs over processes and logs progress on `gatac_jax.progress` (a line every `PROGRESS_EVERY_S`
+seconds and a last one with the total time).
 """
 
 from __future__ import annotations
@@ -16,7 +25,8 @@ import logging
 import multiprocessing
 import os
 import tempfile
-from collections.abc import Callable
+import time
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -25,13 +35,15 @@ import numpy as np
 from gatac_jax.jax_setup import cache_root
 from gatac_jax.objects import procedural, ycb
 from gatac_jax.objects.grasps import MAX_CANDIDATES, sample_grasps
-from gatac_jax.objects.mesh_import import import_objects, mesh_files
+from gatac_jax.objects.mesh_import import import_object, mesh_files
 from gatac_jax.sim.object_spec import ObjectSpec, Part
 
 log = logging.getLogger(__name__)
+progress_log = logging.getLogger("gatac_jax.progress")  # shown at INFO by every CLI (`cli.quiet_logging`)
 
 CACHE_VERSION = 1
 TRAIN_COUNT = 500
+PROGRESS_EVERY_S = 30.0
 
 
 def cache_dir() -> Path:
@@ -55,72 +67,189 @@ def _write_atomically(path: Path, data: bytes) -> None:
     os.replace(tmp.name, path)
 
 
+def _json_path(key: str) -> Path:
+    return cache_dir() / f"{key}-v{CACHE_VERSION}.json"
+
+
+def _npz_path(key: str) -> Path:
+    return cache_dir() / f"{key}-v{CACHE_VERSION}.npz"
+
+
+def _read_json(key: str) -> dict[str, Any] | None:
+    try:
+        return json.loads(_json_path(key).read_text())
+    except (OSError, ValueError):
+        return None
+
+
+def _write_json(key: str, doc: dict[str, Any]) -> None:
+    _write_atomically(_json_path(key), json.dumps(doc).encode())
+
+
+def _read_npz(key: str) -> dict[str, np.ndarray] | None:
+    try:
+        with np.load(_npz_path(key)) as f:
+            return dict(f)
+    except (OSError, ValueError, EOFError):
+        return None
+
+
+def _write_npz(key: str, arrays: dict[str, np.ndarray]) -> None:
+    buf = io.BytesIO()
+    np.savez(buf, **arrays)
+    _write_atomically(_npz_path(key), buf.getvalue())
+
+
 def cached(key: str, build: Callable[[], dict[str, Any]]) -> dict[str, Any]:
     """The JSON document cached under `key`, built by `build()` and stored atomically on a miss."""
-    path = cache_dir() / f"{key}-v{CACHE_VERSION}.json"
-    try:
-        return json.loads(path.read_text())
-    except (OSError, ValueError):
-        pass
-    doc = build()
-    _write_atomically(path, json.dumps(doc).encode())
+    doc = _read_json(key)
+    if doc is None:
+        doc = build()
+        _write_json(key, doc)
     return doc
 
 
 def cached_arrays(key: str, build: Callable[[], dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
     """Like `cached`, for a dict of numpy arrays (an .npz file)."""
-    path = cache_dir() / f"{key}-v{CACHE_VERSION}.npz"
-    try:
-        with np.load(path) as f:
-            return dict(f)
-    except (OSError, ValueError, EOFError):
-        pass
-    arrays = build()
-    buf = io.BytesIO()
-    np.savez(buf, **arrays)
-    _write_atomically(path, buf.getvalue())
+    arrays = _read_npz(key)
+    if arrays is None:
+        arrays = build()
+        _write_npz(key, arrays)
     return arrays
+
+
+def _duration(seconds: float) -> str:
+    seconds = int(round(seconds))
+    return f"{seconds // 60} min {seconds % 60:02d} s" if seconds >= 60 else f"{seconds} s"
+
+
+def parallel_map(fn: Callable[[Any], Any], items: Sequence[Any], what: str, workers: int | None = None
+                 ) -> Iterator[tuple[int, Any]]:
+    """Yields (i, fn(items[i])) in order, over `workers` spawned processes (default one per core) when there are
+    more than 4 items. Logs progress on `gatac_jax.progress`: '<what>: done/total, elapsed, about T left' every
+    `PROGRESS_EVERY_S` seconds, then '<what>: n in T'. An exception in `fn` is raised here, at its item."""
+    n = len(items)
+    if n == 0:
+        return
+    workers = workers or min(n, os.cpu_count() or 1)
+    t0 = last = time.perf_counter()
+
+    def report(done: int) -> None:
+        nonlocal last
+        now = time.perf_counter()
+        if done == n:
+            progress_log.info("%s: %d in %s", what, n, _duration(now - t0))
+        elif now - last >= PROGRESS_EVERY_S:
+            last = now
+            left = (now - t0) / done * (n - done)
+            progress_log.info("%s: %d/%d, %s, about %s left", what, done, n, _duration(now - t0), _duration(left))
+
+    progress_log.info("%s: %d to build (%d process%s)", what, n, workers if n > 4 else 1,
+                      "es" if workers > 1 and n > 4 else "")
+    if workers > 1 and n > 4:
+        with multiprocessing.get_context("spawn").Pool(workers) as pool:
+            for i, result in enumerate(pool.imap(fn, items)):
+                yield i, result
+                report(i + 1)
+    else:
+        for i, item in enumerate(items):
+            yield i, fn(item)
+            report(i + 1)
+
+
+# ---------------------------------------------------------------------------------------------- object sets
+def components(name: str) -> list[str]:
+    """The sets that `name` lists: itself when it is train, ycb, an existing path or has no comma, else its
+    comma-separated parts ("train,meshes/" is the procedural shapes, then every mesh in meshes/)."""
+    if name in ("train", "ycb") or "," not in name or Path(name).exists():
+        return [name]
+    parts = [p.strip() for p in name.split(",")]
+    if not all(parts):
+        raise ValueError(f"objects {name!r}: an empty name in the comma-separated list")
+    return parts
 
 
 def object_set(name: str, scale: float | None = None, count: int = TRAIN_COUNT, seed: int = 0
                ) -> tuple[ObjectSpec, ...]:
-    """`"train"` (the procedural distribution: `count` shapes from `seed`), `"ycb"` (the 9 proxies), or a path to a
-    mesh file or folder (which needs `scale`, the factor to metres)."""
+    """`"train"` (the procedural distribution: `count` shapes from `seed`), `"ycb"` (the 9 proxies), a path to a
+    mesh file or folder (which needs `scale`, the factor to metres), or several of these separated by commas, in
+    that order. Object names must be unique across the set."""
+    objects = tuple(o for part in components(name) for o in _one_set(part, scale, count, seed))
+    _check_unique(name, objects)
+    return objects
+
+
+def _check_unique(name: str, objects: Sequence[ObjectSpec]) -> None:
+    seen: set[str] = set()
+    for o in objects:
+        if o.name in seen:
+            raise ValueError(f"objects {name!r}: two objects are named {o.name!r} (results are keyed by name)")
+        seen.add(o.name)
+
+
+def _one_set(name: str, scale: float | None, count: int, seed: int) -> tuple[ObjectSpec, ...]:
     if name == "train":
         return procedural.generate(count, seed)
     if name == "ycb":
         return ycb.proxies()
+    return tuple(obj for _, obj in mesh_entries(name, scale))
+
+
+def mesh_key(path: Path, scale: float) -> str:
+    """The cache key of one mesh file imported at `scale`: a hash of its bytes and the scale."""
+    digest = hashlib.sha256(f"scale={float(scale)!r}\n".encode())
+    digest.update(path.read_bytes())
+    return f"meshfile-{digest.hexdigest()[:20]}"
+
+
+def _import(args: tuple[Path, float]) -> ObjectSpec:
+    return import_object(*args)
+
+
+def mesh_entries(name: str, scale: float | None) -> list[tuple[str, ObjectSpec]]:
+    """(cache key, object) of every mesh file at path `name`, in file order; each object is named after its
+    file's stem. Imports (and caches) only the files whose key is not cached yet."""
     if not Path(name).exists():  # before the scale: a misspelt "ycb" is not a mesh without --scale
         raise ValueError(f"objects {name!r}: not train, ycb or an existing mesh file or folder")
     if scale is None:
         raise ValueError(f"objects {name!r}: a mesh path needs an explicit scale to metres (--scale)")
-    doc = cached(recipe_key(name, scale, count, seed),
-                 lambda: {"objects": [spec_to_json(o) for o in import_objects(name, scale)]})
-    return tuple(spec_from_json(o) for o in doc["objects"])
+    files = mesh_files(name)
+    keys = [mesh_key(f, scale) for f in files]
+    docs = [_read_json(k) for k in keys]
+    missing = [i for i, d in enumerate(docs) if d is None]
+    for j, obj in parallel_map(_import, [(files[i], scale) for i in missing], f"importing meshes of {name}"):
+        i = missing[j]
+        docs[i] = {"object": spec_to_json(obj), "file": files[i].name}
+        _write_json(keys[i], docs[i])
+    if missing:
+        progress_log.info("%s: %d meshes, %d imported, %d from the cache", name, len(files), len(missing),
+                          len(files) - len(missing))
+    return [(k, dataclasses.replace(spec_from_json(d["object"]), name=f.stem))
+            for k, f, d in zip(keys, files, docs)]
 
 
 def recipe_key(name: str, scale: float | None, count: int, seed: int) -> str:
-    """A short cache key naming the set and hashing its recipe (a path's key covers the files' contents)."""
-    if name in ("train", "ycb"):
-        return f"{name}-n{count}-s{seed}" if name == "train" else "ycb"
-    digest = hashlib.sha256(f"{scale}".encode())
-    for f in mesh_files(name):
-        digest.update(f.name.encode())
-        digest.update(f.read_bytes())
-    return f"mesh-{digest.hexdigest()[:16]}"
+    """The cache key of the grasp sets of the procedural set ("train-n500-s0") or the proxies ("ycb")."""
+    if name not in ("train", "ycb"):
+        raise ValueError(f"recipe_key is for train and ycb; mesh files have their own keys (mesh_key): {name!r}")
+    return f"{name}-n{count}-s{seed}" if name == "train" else "ycb"
 
 
+# ---------------------------------------------------------------------------------------------- grasp sets
 MAX_GRASPS = 64
 
 
 @dataclasses.dataclass(frozen=True)
 class ObjectLibrary:
     """Objects with their grasp sets: grasp_poses (K, G, 4, 4) hand poses in the object frame, padded with the
-    identity where grasp_valid (K, G) is False."""
+    identity where grasp_valid (K, G) is False. `without_grasps`: the names of the set's objects that have no
+    collision-free grasp, left out of `objects` (the expert cannot act on them; the gate counts them as
+    failures)."""
 
     objects: tuple[ObjectSpec, ...]
     grasp_poses: np.ndarray
     grasp_valid: np.ndarray
+    without_grasps: tuple[str, ...] = ()
 
     @property
     def names(self) -> list[str]:
@@ -133,22 +262,52 @@ def _grasps_of(obj: ObjectSpec, max_grasps: int = MAX_GRASPS) -> np.ndarray:
     return sample_grasps(obj, max_grasps=max_grasps, max_candidates=candidates).poses
 
 
-def compute_grasps(objects: tuple[ObjectSpec, ...], workers: int | None = None, max_grasps: int = MAX_GRASPS
+def _padded(grasps: np.ndarray, max_grasps: int) -> dict[str, np.ndarray]:
+    """One object's grasps (n, 4, 4) as grasp_poses (max_grasps, 4, 4) float32 padded with the identity and
+    grasp_valid (max_grasps,)."""
+    poses = np.tile(np.eye(4, dtype=np.float32), (max_grasps, 1, 1))
+    poses[: len(grasps)] = grasps
+    return {"grasp_poses": poses, "grasp_valid": np.arange(max_grasps) < len(grasps)}
+
+
+def compute_grasps(objects: tuple[ObjectSpec, ...], workers: int | None = None, max_grasps: int = MAX_GRASPS,
+                   on_object: Callable[[int, dict[str, np.ndarray]], None] | None = None
                    ) -> dict[str, np.ndarray]:
-    """Grasp sets of all objects, padded to `max_grasps` (in parallel over processes)."""
-    workers = workers or min(len(objects), os.cpu_count() or 1)
+    """Grasp sets of all objects, padded to `max_grasps` (in parallel over processes, with progress lines);
+    `on_object(i, arrays)` sees each object's padded arrays as soon as they are computed."""
+    rows = [None] * len(objects)
     grasps_of = functools.partial(_grasps_of, max_grasps=max_grasps)
-    if workers > 1 and len(objects) > 4:
-        with multiprocessing.get_context("spawn").Pool(workers) as pool:
-            sets = pool.map(grasps_of, objects, chunksize=max(1, len(objects) // (4 * workers)))
-    else:
-        sets = [grasps_of(o) for o in objects]
-    poses = np.tile(np.eye(4, dtype=np.float32), (len(objects), max_grasps, 1, 1))
-    valid = np.zeros((len(objects), max_grasps), bool)
-    for i, g in enumerate(sets):
-        poses[i, : len(g)] = g
-        valid[i, : len(g)] = True
-    return {"grasp_poses": poses, "grasp_valid": valid}
+    for i, grasps in parallel_map(grasps_of, objects, "grasp sets", workers):
+        rows[i] = _padded(grasps, max_grasps)
+        if on_object is not None:
+            on_object(i, rows[i])
+    if not rows:
+        return {"grasp_poses": np.zeros((0, max_grasps, 4, 4), np.float32),
+                "grasp_valid": np.zeros((0, max_grasps), bool)}
+    return {k: np.stack([r[k] for r in rows]) for k in ("grasp_poses", "grasp_valid")}
+
+
+def _set_grasps(name: str, scale: float | None, count: int, seed: int, max_grasps: int
+                ) -> tuple[tuple[ObjectSpec, ...], dict[str, np.ndarray]]:
+    """One component's objects and padded grasp arrays: a procedural or proxy set's from its set file, a mesh
+    path's from each file's own entry (computing only the missing ones)."""
+    suffix = "" if max_grasps == MAX_GRASPS else f"-g{max_grasps}"
+    if name in ("train", "ycb"):
+        objects = _one_set(name, scale, count, seed)
+        key = recipe_key(name, scale, count, seed)
+        return objects, cached_arrays(f"{key}-grasps{suffix}", lambda: compute_grasps(objects, max_grasps=max_grasps))
+    entries = mesh_entries(name, scale)
+    keys = [f"{k}-grasps{suffix}" for k, _ in entries]
+    rows = [_read_npz(k) for k in keys]
+    missing = [i for i, r in enumerate(rows) if r is None]
+
+    def store(j: int, arrays: dict[str, np.ndarray]) -> None:
+        rows[missing[j]] = arrays
+        _write_npz(keys[missing[j]], arrays)
+
+    compute_grasps(tuple(entries[i][1] for i in missing), max_grasps=max_grasps, on_object=store)
+    objects = tuple(obj for _, obj in entries)
+    return objects, {k: np.stack([r[k] for r in rows]) for k in ("grasp_poses", "grasp_valid")}
 
 
 def load(name: str, scale: float | None = None, count: int = TRAIN_COUNT, seed: int = 0,
@@ -156,24 +315,28 @@ def load(name: str, scale: float | None = None, count: int = TRAIN_COUNT, seed: 
     """The object set `name` (see `object_set`) with its grasp sets of at most `max_grasps` (half of them the
     other half's half-turned twins), computed on first use and cached.
 
-    Logs the grasp count of every object; objects without a single grasp are dropped (with a warning), since
-    neither the expert nor the training protocol can use them.
+    Logs the grasp count of every object. Objects without a single grasp are left out of the library's objects
+    (neither the expert nor the training protocol can use them) with a warning that names them, and are listed
+    in `ObjectLibrary.without_grasps`; a set in which no object has a grasp is an error.
     """
-    objects = object_set(name, scale, count, seed)
-    key = recipe_key(name, scale, count, seed)
-    suffix = "" if max_grasps == MAX_GRASPS else f"-g{max_grasps}"
-    arrays = cached_arrays(f"{key}-grasps{suffix}", lambda: compute_grasps(objects, max_grasps=max_grasps))
-    poses, valid = arrays["grasp_poses"], arrays["grasp_valid"]
+    objects, poses, valid = (), [], []
+    for part in components(name):
+        objs, arrays = _set_grasps(part, scale, count, seed, max_grasps)
+        objects += objs
+        poses.append(arrays["grasp_poses"])
+        valid.append(arrays["grasp_valid"])
+    _check_unique(name, objects)
+    poses, valid = np.concatenate(poses), np.concatenate(valid)
     counts = valid.sum(axis=1)
     for obj, n in zip(objects, counts):
         log.info("grasps %-32s %3d", obj.name, n)
     keep = counts > 0
-    if not keep.all():
-        dropped = [o.name for o, k in zip(objects, keep) if not k]
-        log.warning("dropping %d objects without grasps: %s%s", len(dropped), ", ".join(dropped[:8]),
-                    f" and {len(dropped) - 8} more" if len(dropped) > 8 else "")
+    dropped = tuple(o.name for o, k in zip(objects, keep) if not k)
+    if dropped:
+        log.warning("dropping %d of %d objects without grasps: %s%s", len(dropped), len(objects),
+                    ", ".join(dropped[:8]), f" and {len(dropped) - 8} more" if len(dropped) > 8 else "")
     if not keep.any():
         raise ValueError(f"objects {name!r}: no object has a collision-free grasp")
     log.info("%s: %d objects, %d grasps (min %d, median %d per object)", name, int(keep.sum()),
              int(counts.sum()), int(counts[keep].min()), int(np.median(counts[keep])))
-    return ObjectLibrary(tuple(o for o, k in zip(objects, keep) if k), poses[keep], valid[keep])
+    return ObjectLibrary(tuple(o for o, k in zip(objects, keep) if k), poses[keep], valid[keep], dropped)

@@ -1,0 +1,147 @@
+"""Mesh folders as object sets (issue 23): per-file caches keyed by content, progress, lists of sets, and the
+objects without grasps that a set leaves out."""
+
+import logging
+import shutil
+
+import numpy as np
+import pytest
+import trimesh
+
+from gatac_jax.objects import library
+
+SCALE = 0.001  # the meshes below are in mm
+
+
+def _box(path, extents):
+    trimesh.creation.box(extents=extents).export(str(path))
+    return path
+
+
+def _wedge(path):
+    """A 60 x 40 x 70 mm triangular prism: no antipodal pair fits the 7 cm gripper with its pads supported, so it
+    has no grasp (checked below)."""
+    v = np.array([[0, 0, 0], [60, 0, 0], [0, 40, 0], [0, 0, 70], [60, 0, 70], [0, 40, 70]], float)
+    trimesh.convex.convex_hull(v).export(str(path))
+    return path
+
+
+@pytest.fixture
+def counted(tmp_path, monkeypatch):
+    """A fresh cache, and counters of the mesh imports and grasp-set computations the library runs (in this
+    process: sets of at most 4 objects are built without worker processes)."""
+    monkeypatch.setenv("GATAC_JAX_CACHE", str(tmp_path / "cache"))
+    calls = {"import": [], "grasps": []}
+    real_import, real_grasps = library.import_object, library._grasps_of
+
+    def import_object(path, scale):
+        calls["import"].append(path.name)
+        return real_import(path, scale)
+
+    def grasps_of(obj, max_grasps=library.MAX_GRASPS):
+        calls["grasps"].append(obj.name)
+        return real_grasps(obj, max_grasps)
+
+    monkeypatch.setattr(library, "import_object", import_object)
+    monkeypatch.setattr(library, "_grasps_of", grasps_of)
+    return calls
+
+
+def test_a_second_run_pays_nothing_and_the_cache_follows_file_contents(tmp_path, counted, caplog):
+    first = tmp_path / "first"
+    first.mkdir()
+    _box(first / "a.obj", [50, 50, 80])
+    _box(first / "b.stl", [40, 60, 100])
+    with caplog.at_level(logging.INFO, logger="gatac_jax.progress"):
+        lib = library.load(str(first), SCALE)
+    assert sorted(counted["import"]) == ["a.obj", "b.stl"] and sorted(counted["grasps"]) == ["a", "b"]
+    # The first run says what it builds and how long it took.
+    lines = [r.getMessage() for r in caplog.records if r.name == "gatac_jax.progress"]
+    assert any(line.startswith(f"importing meshes of {first}: 2 in ") for line in lines), lines
+    assert any(line.startswith("grasp sets: 2 in ") for line in lines), lines
+
+    counted["import"].clear(), counted["grasps"].clear()
+    again = library.load(str(first), SCALE)
+    assert counted == {"import": [], "grasps": []}  # the second run pays nothing
+    assert again.objects == lib.objects
+    np.testing.assert_array_equal(again.grasp_poses, lib.grasp_poses)
+    np.testing.assert_array_equal(again.grasp_valid, lib.grasp_valid)
+
+    # Another folder: a.obj under another name (its content is cached), a changed b.stl and a new file.
+    second = tmp_path / "second"
+    second.mkdir()
+    shutil.copy(first / "a.obj", second / "renamed.obj")
+    _box(second / "b.stl", [40, 60, 90])
+    _box(second / "c.ply", [30, 50, 60])
+    other = library.load(str(second), SCALE)
+    assert sorted(counted["import"]) == ["b.stl", "c.ply"] and sorted(counted["grasps"]) == ["b", "c"]
+    assert other.names == ["b", "c", "renamed"]  # named after their own files
+    assert other.objects[2].parts == lib.objects[0].parts
+    np.testing.assert_array_equal(other.grasp_poses[2], lib.grasp_poses[0])
+    # A different scale is a different import.
+    counted["import"].clear()
+    library.object_set(str(first), 2 * SCALE)
+    assert sorted(counted["import"]) == ["a.obj", "b.stl"]
+
+
+def test_an_interrupted_first_run_keeps_the_files_it_finished(tmp_path, counted, monkeypatch):
+    folder = tmp_path / "meshes"
+    folder.mkdir()
+    for i, height in enumerate((60, 70, 80)):
+        _box(folder / f"m{i}.obj", [40, 50, height])
+    counting = library.import_object
+
+    def interrupted_at_the_last(path, scale):
+        if path.name == "m2.obj":
+            raise KeyboardInterrupt
+        return counting(path, scale)
+
+    monkeypatch.setattr(library, "import_object", interrupted_at_the_last)
+    with pytest.raises(KeyboardInterrupt):
+        library.object_set(str(folder), SCALE)
+    assert counted["import"] == ["m0.obj", "m1.obj"]
+    counted["import"].clear()
+    monkeypatch.setattr(library, "import_object", counting)
+    assert [o.name for o in library.object_set(str(folder), SCALE)] == ["m0", "m1", "m2"]
+    assert counted["import"] == ["m2.obj"]
+
+
+def test_progress_lines_give_the_count_the_time_and_what_is_left(monkeypatch, caplog):
+    monkeypatch.setattr(library, "PROGRESS_EVERY_S", 0.0)
+    with caplog.at_level(logging.INFO, logger="gatac_jax.progress"):
+        out = list(library.parallel_map(lambda x: x * x, [1, 2, 3], "squares", workers=1))
+    assert out == [(0, 1), (1, 4), (2, 9)]
+    lines = [r.getMessage() for r in caplog.records]
+    assert lines[0] == "squares: 3 to build (1 process)"
+    assert lines[1].startswith("squares: 1/3, 0 s, about ") and lines[1].endswith(" left")
+    assert lines[-1] == "squares: 3 in 0 s"
+
+
+def test_a_list_of_sets_is_one_set_and_names_stay_unique(tmp_path, counted):
+    folder = tmp_path / "meshes"
+    folder.mkdir()
+    _box(folder / "a.obj", [50, 50, 80])
+    objects = library.object_set(f"train,{folder}", SCALE, count=3)
+    assert [o.name for o in objects][-1] == "a" and len(objects) == 4
+    assert objects[:3] == library.object_set("train", count=3)
+    assert [o.name for o in library.object_set(f"{folder},ycb", SCALE)][0] == "a"
+    _box(folder / "a.stl", [40, 40, 60])
+    with pytest.raises(ValueError, match="two objects are named 'a'"):
+        library.object_set(str(folder), SCALE)
+    with pytest.raises(ValueError, match="'ycbb': not train, ycb or an existing mesh"):
+        library.object_set("train,ycbb")
+    with pytest.raises(ValueError, match="an empty name"):
+        library.object_set("train,")
+
+
+def test_objects_without_grasps_are_left_out_and_named(tmp_path, counted, caplog):
+    folder = tmp_path / "meshes"
+    folder.mkdir()
+    _box(folder / "a_box.obj", [50, 50, 80])
+    _wedge(folder / "b_wedge.obj")
+    _box(folder / "c_box.obj", [40, 60, 100])
+    with caplog.at_level(logging.WARNING, logger="gatac_jax.objects.library"):
+        lib = library.load(str(folder), SCALE)
+    assert lib.names == ["a_box", "c_box"] and lib.without_grasps == ("b_wedge",)
+    assert lib.grasp_valid.any(axis=1).all()
+    assert "dropping 1 of 3 objects without grasps: b_wedge" in caplog.text
