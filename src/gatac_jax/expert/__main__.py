@@ -1,7 +1,9 @@
 """`python -m gatac_jax.expert`: the expert gate, success of pure expert episodes per object and overall.
 
 Episodes are spread round-robin over the objects (so `--episodes 1000` on the 500 training shapes runs each twice)
-and run in batches of `--num-envs` inside one compiled program.
+and run in batches of `--num-envs` inside one compiled program. Every object of the set counts: one without a
+collision-free grasp gets its round-robin share of the episodes as failures, without running them (the expert has
+nothing to follow), so `overall` is over the whole set; `overall_with_grasps` is over the objects that have one.
 """
 
 from __future__ import annotations
@@ -11,6 +13,8 @@ import logging
 import math
 import sys
 import time
+
+import numpy as np
 
 from gatac_jax.cli import ArgumentParser, output_file
 from gatac_jax.jax_setup import enable_compilation_cache
@@ -23,7 +27,8 @@ def parse_args(argv):
 
     env_defaults, dart = EnvConfig(), DartConfig()
     p = ArgumentParser(prog="python -m gatac_jax.expert", description=__doc__.splitlines()[0])
-    p.add_argument("--objects", default="train", help="train (procedural), ycb (the 9 proxies) or a mesh file/folder")
+    p.add_argument("--objects", default="train", help="train (procedural), ycb (the 9 proxies), a mesh file/folder, or a comma-separated "
+                                                    "list of these")
     p.add_argument("--scale", type=float, default=None, help="factor from the mesh units to metres (mesh paths)")
     p.add_argument("--episodes", type=int, default=None,
                    help="episodes in all (default: 1000 for train, 30 per object otherwise)")
@@ -42,7 +47,8 @@ def parse_args(argv):
                    help="the cage box along the approach, m in the hand frame (default: EnvConfig's, "
                         f"{' '.join(f'{z:g}' for z in env_defaults.trigger_z_range)}; Handover-Sim's: 0.06 0.11)")
     p.add_argument("--json", type=output_file, metavar="FILE",
-                   help="write {objects: {name: {success, episodes}}, overall, median_steps} to FILE")
+                   help="write {objects: {name: {success, episodes, grasps}}, overall, overall_with_grasps, "
+                        "without_grasps, median_steps} to FILE")
     args = p.parse_args(argv)
     if args.episodes is not None and args.episodes < 1:
         p.error("--episodes must be >= 1")
@@ -58,12 +64,35 @@ def parse_args(argv):
     return args
 
 
+def share_episodes(episodes: int, num_objects: int) -> np.ndarray:
+    """(K,) int: how many of `episodes` each of K objects gets round-robin (the first `episodes % K` one more), as
+    `rollout.round_robin` spreads them."""
+    return episodes // num_objects + (np.arange(num_objects) < episodes % num_objects)
+
+
+def gate_result(names: list[str], grasps: np.ndarray, out: dict[str, np.ndarray], without_grasps: list[str],
+                episodes: int) -> dict:
+    """The gate's result over every object of a set: `names` (K,) the objects with grasps, `grasps` (K,) their
+    grasp counts, `out` what `rollout.round_robin` returned for them (success (K,) rates, episodes (K,), overall,
+    steps); `without_grasps` the names of the set's objects without a grasp, which follow the K in the set's
+    round-robin order, and `episodes` the episodes over the whole set. An object without grasps counts its share
+    (`share_episodes`) as failures; objects with no episode (fewer episodes than objects) are left out."""
+    share = share_episodes(episodes, len(names) + len(without_grasps))[len(names):]
+    objects = {n: {"success": float(out["success"][i]), "episodes": int(out["episodes"][i]),
+                   "grasps": int(grasps[i])} for i, n in enumerate(names) if out["episodes"][i]}
+    objects |= {n: {"success": 0.0, "episodes": int(k), "grasps": 0} for n, k in zip(without_grasps, share) if k}
+    successes = float(np.sum(out["success"] * out["episodes"]))
+    counted = int(np.sum(out["episodes"])) + int(share.sum())
+    return {"objects": objects, "overall": successes / max(counted, 1),
+            "overall_with_grasps": float(out["overall"]), "without_grasps": list(without_grasps),
+            "median_steps": float(np.median(out["steps"])) if len(out["steps"]) else float("nan")}
+
+
 def main(argv=None) -> int:
     args = parse_args(sys.argv[1:] if argv is None else argv)
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     enable_compilation_cache()
     import jax
-    import numpy as np
 
     from gatac_jax.config import EnvConfig
     from gatac_jax.env import rollout
@@ -80,7 +109,10 @@ def main(argv=None) -> int:
     except (MeshImportError, ValueError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
-    episodes = args.episodes or (1000 if args.objects == "train" else 30 * len(lib.objects))
+    num_set = len(lib.objects) + len(lib.without_grasps)  # every object of the set counts (module docstring)
+    episodes = args.episodes or (1000 if args.objects == "train" else 30 * num_set)
+    # The objects with grasps come first in the round-robin order, so theirs is the first part of the share.
+    episodes_run = int(share_episodes(episodes, num_set)[: len(lib.objects)].sum())
     trigger = {}
     if args.trigger_min_points is not None:
         trigger["trigger_min_points"] = args.trigger_min_points
@@ -95,22 +127,25 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
 
     def progress(done: int, success: float) -> None:
-        print(f"{done:>6}/{episodes} episodes  success so far {success:.3f}  ({time.perf_counter() - t0:.0f} s)",
+        print(f"{done:>6}/{episodes_run} episodes  success so far {success:.3f}  ({time.perf_counter() - t0:.0f} s)",
               flush=True)
 
-    out = rollout.round_robin(run_batch, k, episodes, args.num_envs, args.seed, progress)
-    rates, counts = out["success"], out["episodes"]
-    result = {"objects": {o.name: {"success": float(rates[i]), "episodes": int(counts[i])}
-                          for i, o in enumerate(lib.objects) if counts[i]},
-              "overall": float(out["overall"]),
-              "median_steps": float(np.median(out["steps"]))}
-    worst = sorted(result["objects"].items(), key=lambda kv: kv[1]["success"])
-    print(f"\n{'object':<34} {'success':>8} {'episodes':>9}")
-    for name, row in (worst if k <= 20 else worst[:20]):
-        print(f"{name:<34} {row['success']:>8.3f} {row['episodes']:>9d}")
-    if k > 20:
-        print(f"... ({k - 20} more objects; the 20 worst are shown)")
-    print(f"{'overall':<34} {result['overall']:>8.3f} {int(counts.sum()):>9d}")
+    out = (rollout.round_robin(run_batch, k, episodes_run, args.num_envs, args.seed, progress) if episodes_run
+           else {"success": np.zeros(k), "episodes": np.zeros(k, int), "overall": 0.0, "steps": np.zeros(0)})
+    result = gate_result(lib.names, lib.grasp_valid.sum(axis=1), out, list(lib.without_grasps), episodes)
+    rows = result["objects"]
+    worst = sorted(rows.items(), key=lambda kv: kv[1]["success"])
+    print(f"\n{'object':<34} {'success':>8} {'episodes':>9} {'grasps':>7}")
+    for name, row in (worst if len(rows) <= 20 else worst[:20]):
+        print(f"{name:<34} {row['success']:>8.3f} {row['episodes']:>9d} {row['grasps']:>7d}")
+    if len(rows) > 20:
+        print(f"... ({len(rows) - 20} more objects; the 20 worst are shown)")
+    total = sum(row["episodes"] for row in rows.values())
+    print(f"{'overall':<34} {result['overall']:>8.3f} {total:>9d}")
+    if lib.without_grasps:
+        failed = total - int(out["episodes"].sum())
+        print(f"{len(lib.without_grasps)} of {num_set} objects have no collision-free grasp: their {failed} "
+              f"episodes count as failures (over the {k} with grasps: {result['overall_with_grasps']:.3f})")
     print(f"median steps before the close: {result['median_steps']:.0f}")
     if args.json:
         with open(args.json, "w") as f:
