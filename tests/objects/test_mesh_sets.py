@@ -112,8 +112,9 @@ def test_progress_lines_give_the_count_the_time_and_what_is_left(monkeypatch, ca
         out = list(library.parallel_map(lambda x: x * x, [1, 2, 3], "squares", workers=1))
     assert out == [(0, 1), (1, 4), (2, 9)]
     lines = [r.getMessage() for r in caplog.records]
-    assert lines[0] == "squares: 3 to build (1 process)"
-    assert lines[1].startswith("squares: 1/3, 0 s, about ") and lines[1].endswith(" left")
+    assert len(lines) == 3
+    assert lines[0] == "squares: 1/3, 0 s, about 0 s left"
+    assert lines[1].startswith("squares: 2/3, 0 s, about ") and lines[1].endswith(" left")
     assert lines[-1] == "squares: 3 in 0 s"
 
 
@@ -132,6 +133,10 @@ def test_a_list_of_sets_is_one_set_and_names_stay_unique(tmp_path, counted):
         library.object_set("train,ycbb")
     with pytest.raises(ValueError, match="an empty name"):
         library.object_set("train,")
+    # A bad member of a list fails before the others are built (train's 500 grasp sets took minutes).
+    with pytest.raises(ValueError, match=f"'{folder}': a mesh path needs an explicit scale"):
+        library.load(f"train,{folder}", None, count=3)
+    assert counted["grasps"] == []
 
 
 def test_objects_without_grasps_are_left_out_and_named(tmp_path, counted, caplog):
@@ -145,3 +150,14 @@ def test_objects_without_grasps_are_left_out_and_named(tmp_path, counted, caplog
     assert lib.names == ["a_box", "c_box"] and lib.without_grasps == ("b_wedge",)
     assert lib.grasp_valid.any(axis=1).all()
     assert "dropping 1 of 3 objects without grasps: b_wedge" in caplog.text
+
+
+def test_a_quick_failure_prints_no_progress_before_its_error(caplog):
+    """The CLIs' bad-input contract is one `error:` line: a mesh refused at once logs no progress line first."""
+    def refuse(item):
+        raise ValueError(f"bad {item}")
+
+    with caplog.at_level(logging.INFO, logger="gatac_jax.progress"):
+        with pytest.raises(ValueError, match="bad 1"):
+            list(library.parallel_map(refuse, [1, 2], "meshes", workers=1))
+    assert not caplog.records

@@ -127,7 +127,9 @@ def parallel_map(fn: Callable[[Any], Any], items: Sequence[Any], what: str, work
                  ) -> Iterator[tuple[int, Any]]:
     """Yields (i, fn(items[i])) in order, over `workers` spawned processes (default one per core) when there are
     more than 4 items. Logs progress on `gatac_jax.progress`: '<what>: done/total, elapsed, about T left' every
-    `PROGRESS_EVERY_S` seconds, then '<what>: n in T'. An exception in `fn` is raised here, at its item."""
+    `PROGRESS_EVERY_S` seconds, then '<what>: n in T' when all are done (nothing before the first
+    `PROGRESS_EVERY_S`, so that a quick failure is still the one `error:` line of the CLIs). An exception in
+    `fn` is raised here, at its item."""
     n = len(items)
     if n == 0:
         return
@@ -144,8 +146,6 @@ def parallel_map(fn: Callable[[Any], Any], items: Sequence[Any], what: str, work
             left = (now - t0) / done * (n - done)
             progress_log.info("%s: %d/%d, %s, about %s left", what, done, n, _duration(now - t0), _duration(left))
 
-    progress_log.info("%s: %d to build (%d process%s)", what, n, workers if n > 4 else 1,
-                      "es" if workers > 1 and n > 4 else "")
     if workers > 1 and n > 4:
         with multiprocessing.get_context("spawn").Pool(workers) as pool:
             for i, result in enumerate(pool.imap(fn, items)):
@@ -158,14 +158,23 @@ def parallel_map(fn: Callable[[Any], Any], items: Sequence[Any], what: str, work
 
 
 # ---------------------------------------------------------------------------------------------- object sets
-def components(name: str) -> list[str]:
+def components(name: str, scale: float | None) -> list[str]:
     """The sets that `name` lists: itself when it is train, ycb, an existing path or has no comma, else its
-    comma-separated parts ("train,meshes/" is the procedural shapes, then every mesh in meshes/)."""
+    comma-separated parts ("train,meshes/" is the procedural shapes, then every mesh in meshes/). Each is checked
+    first (a known set, or an existing path with a `scale`), so that a bad one fails before any is built."""
     if name in ("train", "ycb") or "," not in name or Path(name).exists():
-        return [name]
-    parts = [p.strip() for p in name.split(",")]
-    if not all(parts):
-        raise ValueError(f"objects {name!r}: an empty name in the comma-separated list")
+        parts = [name]
+    else:
+        parts = [p.strip() for p in name.split(",")]
+        if not all(parts):
+            raise ValueError(f"objects {name!r}: an empty name in the comma-separated list")
+    for part in parts:
+        if part in ("train", "ycb"):
+            continue
+        if not Path(part).exists():  # before the scale: a misspelt "ycb" is not a mesh without --scale
+            raise ValueError(f"objects {part!r}: not train, ycb or an existing mesh file or folder")
+        if scale is None:
+            raise ValueError(f"objects {part!r}: a mesh path needs an explicit scale to metres (--scale)")
     return parts
 
 
@@ -174,7 +183,7 @@ def object_set(name: str, scale: float | None = None, count: int = TRAIN_COUNT, 
     """`"train"` (the procedural distribution: `count` shapes from `seed`), `"ycb"` (the 9 proxies), a path to a
     mesh file or folder (which needs `scale`, the factor to metres), or several of these separated by commas, in
     that order. Object names must be unique across the set."""
-    objects = tuple(o for part in components(name) for o in _one_set(part, scale, count, seed))
+    objects = tuple(o for part in components(name, scale) for o in _one_set(part, scale, count, seed))
     _check_unique(name, objects)
     return objects
 
@@ -320,7 +329,7 @@ def load(name: str, scale: float | None = None, count: int = TRAIN_COUNT, seed: 
     in `ObjectLibrary.without_grasps`; a set in which no object has a grasp is an error.
     """
     objects, poses, valid = (), [], []
-    for part in components(name):
+    for part in components(name, scale):
         objs, arrays = _set_grasps(part, scale, count, seed, max_grasps)
         objects += objs
         poses.append(arrays["grasp_poses"])
