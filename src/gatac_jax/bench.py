@@ -1,6 +1,6 @@
 """Benchmarks.
 
-  python -m gatac_jax.bench env --batch 16,64,256 [--steps N] [--json FILE]
+  python -m gatac_jax.bench env --batch 16,64,256 [--steps N] [--objects box|train|ycb|PATH [--scale S]] [--json FILE]
   python -m gatac_jax.bench update --preset cpu|paper --batch 256 [--algo tac] [--steps N] [--json FILE]
   python -m gatac_jax.bench faults --episodes 100000 --batch 4096 [--objects train] [--camera 56x56] [--json FILE]
 
@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 import time
 
@@ -53,17 +54,30 @@ def _parse_cameras(text: str) -> list[str]:
     return cameras
 
 
+def _scale(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--scale takes a number, got {text!r}") from None
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"--scale must be a positive finite number, got {text}")
+    return value
+
+
 def _devices(batch: int) -> int:
     """How many devices a batch of `batch` is spread over (`jax_setup.batch_sharding`)."""
     sharding = batch_sharding(batch)
     return 1 if sharding is None else sharding.mesh.size
 
 
-def bench_env(batch: int, steps: int, camera_name: str = "none", seed: int = 0, objects_name: str = "box") -> dict:
+def bench_env(batch: int, steps: int, camera_name: str = "none", seed: int = 0, objects_name: str = "box",
+              scale: float | None = None) -> dict:
     """Times the auto-resetting batched env step at one batch size; returns one JSON row.
 
-    objects_name: "box" (one 5 x 5 x 10 cm box: one object slot) or "train" (the 500 procedural shapes, a
-    different one per env: the training layout of 8 slots)."""
+    objects_name: "box" (one 5 x 5 x 10 cm box: one object slot), or any set `objects.library.object_set` knows
+    ("train": the 500 procedural shapes, a different one per env in the training layout of 8 slots; "ycb"; a
+    mesh file or folder at `scale`, whose convex parts fill mesh slots; a comma-separated list of these). The
+    row names the layout: slots per kind and the mesh slots' padded hull counts."""
     from gatac_jax.config import EnvConfig
     from gatac_jax.env.autoreset import AutoReset
     from gatac_jax.env.grasp import GraspEnv
@@ -71,7 +85,7 @@ def bench_env(batch: int, steps: int, camera_name: str = "none", seed: int = 0, 
     from gatac_jax.sim import object_spec
 
     cam = parse_camera(camera_name)
-    objs = object_spec.TEST_BOX if objects_name == "box" else library.object_set(objects_name)
+    objs = object_spec.TEST_BOX if objects_name == "box" else library.object_set(objects_name, scale)
     env = AutoReset(GraspEnv(objs, EnvConfig(camera=cam)))
     limits = jnp.array(env.config.action_limits)
 
@@ -101,6 +115,8 @@ def bench_env(batch: int, steps: int, camera_name: str = "none", seed: int = 0, 
     return {
         "bench": "env",
         "objects": objects_name,
+        "num_objects": env.env.num_objects,
+        "slots": layout_summary(env.env),
         "batch": batch,
         "steps": steps,
         "compile_s": round(compile_s, 2),
@@ -116,8 +132,21 @@ def bench_env(batch: int, steps: int, camera_name: str = "none", seed: int = 0, 
     }
 
 
+def layout_summary(env) -> str:
+    """The env's object slots, e.g. "6 box, 2 capsule, 3 mesh (V 32, F 60, P 4, E 90)": slots per kind and the
+    mesh slots' padded hull counts (`sim/mesh_slots.py`)."""
+    from gatac_jax.sim import object_table
+
+    layout = object_table.slot_layout(env.objects)
+    kinds = [f"{layout.count(k)} {k}" for k in object_table.BATCHABLE_KINDS if layout.count(k)]
+    if "mesh" in layout and env.num_objects > 1:
+        v, f, p, e = (env.table.mesh_vert.shape[2], *env.table.mesh_face.shape[2:4], env.table.mesh_edge.shape[2])
+        kinds[-1] += f" (V {v}, F {f}, P {p}, E {e})"
+    return ", ".join(kinds)
+
+
 def bench_faults(episodes: int, batch: int, camera_name: str = "none", objects_name: str = "train",
-                 bad_rate: float = 0.01, seed: int = 0) -> dict:
+                 bad_rate: float = 0.01, seed: int = 0, scale: float | None = None) -> dict:
     """Runs `episodes` random-action episodes in batches of `batch` (objects round-robin, one compiled program);
     returns one JSON row of totals over the counted episodes (the last batch's extra envs are not counted)."""
     import math
@@ -130,7 +159,7 @@ def bench_faults(episodes: int, batch: int, camera_name: str = "none", objects_n
     from gatac_jax.objects import library
     from gatac_jax.sim import object_spec
 
-    objs = object_spec.TEST_BOX if objects_name == "box" else library.object_set(objects_name)
+    objs = object_spec.TEST_BOX if objects_name == "box" else library.object_set(objects_name, scale)
     env = GraspEnv(objs, EnvConfig(camera=parse_camera(camera_name)))
     run = jax.jit(lambda keys, ids: fault_episodes(env, keys, ids, bad_rate))
     fields = ("success", "fell", "diverged", "nonfinite_obs", "nonfinite_state")
@@ -235,8 +264,10 @@ def main(argv: list[str] | None = None) -> int:
     env_p.add_argument("--steps", type=int, default=20, help="timed env steps per batch size (default 20)")
     env_p.add_argument("--camera", type=_parse_cameras, default=["none"],
                        help="comma-separated cameras: none or HxW, e.g. none,56x56,112x112 (default none)")
-    env_p.add_argument("--objects", choices=["box", "train", "ycb"], default="box",
-                       help="box: one box in every env; train/ycb: a different object per env (default box)")
+    env_p.add_argument("--objects", default="box",
+                       help="box: one box in every env; train, ycb, a mesh file or folder (needs --scale), or a "
+                            "comma-separated list of sets: a different object per env (default box)")
+    env_p.add_argument("--scale", type=_scale, help="mesh units -> metres, for mesh paths")
     env_p.add_argument("--json", type=output_file, metavar="FILE", help="also write the rows as a JSON list to FILE")
     up = sub.add_parser("update", help="learner update throughput")
     up.add_argument("--preset", choices=tuple(PRESET_DEFAULTS), default="cpu", help="encoder preset (default cpu)")
@@ -249,8 +280,10 @@ def main(argv: list[str] | None = None) -> int:
     fp = sub.add_parser("faults", help="random-action stress episodes: divergences and non-finite values")
     fp.add_argument("--episodes", type=int, default=1000, help="episodes in all (default 1000)")
     fp.add_argument("--batch", type=int, default=256, help="envs per compiled batch (default 256)")
-    fp.add_argument("--objects", choices=["box", "train", "ycb"], default="train",
-                    help="box, or a different object per env from train/ycb (default train)")
+    fp.add_argument("--objects", default="train",
+                    help="box, or a different object per env from train, ycb, a mesh path (needs --scale) or a "
+                         "comma-separated list of sets (default train)")
+    fp.add_argument("--scale", type=_scale, help="mesh units -> metres, for mesh paths")
     fp.add_argument("--camera", type=_parse_cameras, default=["56x56"],
                     help="none or HxW (default 56x56, the training camera)")
     fp.add_argument("--bad-action-rate", type=float, default=0.01,
@@ -268,9 +301,20 @@ def main(argv: list[str] | None = None) -> int:
             parser.error(f"--bad-action-rate must be in [0, 1], got {args.bad_action_rate}")
 
     enable_compilation_cache()
+    if args.what in ("env", "faults") and args.objects != "box":
+        # The set is imported (and cached) here, so that a bad one is one `error:` line before any compile.
+        from gatac_jax.objects import library
+        from gatac_jax.objects.mesh_import import MeshImportError
+
+        try:
+            library.object_set(args.objects, args.scale)
+        except (MeshImportError, ValueError) as err:
+            print(f"error: {err}", file=sys.stderr)
+            return 2
     rows = []
     if args.what == "faults":
-        row = bench_faults(args.episodes, args.batch, args.camera[0], args.objects, args.bad_action_rate)
+        row = bench_faults(args.episodes, args.batch, args.camera[0], args.objects, args.bad_action_rate,
+                           scale=args.scale)
         print(f"{'objects':>8} {'camera':>7} {'episodes':>9} {'success':>8} {'fell':>6} {'diverged':>9} "
               f"{'non-finite obs':>15} {'non-finite state':>17} {'episodes/s':>11}  device")
         print(f"{row['objects']:>8} {row['camera']:>7} {row['episodes']:>9} {row['success']:>8} {row['fell']:>6} "
@@ -298,7 +342,9 @@ def main(argv: list[str] | None = None) -> int:
           f"{'rays/s':>12} {'devices':>8}  device")
     for cam in args.camera:
         for batch in args.batch:
-            row = bench_env(batch, args.steps, cam, objects_name=args.objects)
+            row = bench_env(batch, args.steps, cam, objects_name=args.objects, scale=args.scale)
+            if not rows:
+                print(f"objects {args.objects}: {row['num_objects']}, slots {row['slots']}", flush=True)
             rows.append(row)
             print(f"{cam:>8} {row['batch']:>7} {row['compile_s']:>10.1f} {row['actions_per_s']:>12.1f} "
                   f"{row['physics_steps_per_s']:>16.0f} {row['rays_per_s']:>12.0f} {row['devices']:>8}  "

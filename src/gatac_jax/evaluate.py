@@ -31,7 +31,8 @@ def parse_args(argv):
     p.add_argument("--checkpoint", nargs="+", required=True, type=Path, metavar="RUN_DIR",
                    help="run folders written by train (their checkpoints/ subfolder)")
     p.add_argument("--step", type=int, help="checkpoint iteration to load (default: the latest of each run)")
-    p.add_argument("--objects", default="ycb", help="ycb (default), train, or a mesh file / folder (needs --scale)")
+    p.add_argument("--objects", default="ycb", help="ycb (default), train, a mesh file / folder (needs --scale), or a "
+                                                  "comma-separated list of these")
     p.add_argument("--scale", type=float, help="mesh units -> metres, for mesh paths")
     p.add_argument("--episodes", type=int, default=30, help="episodes per object and seed (default 30)")
     p.add_argument("--seeds", type=int, default=3, help="evaluation seeds (default 3)")

@@ -189,10 +189,11 @@ class TrainConfig:
                                              "(none: --seed)")
     preset: str = option("cpu", "cpu (small encoder, sized for 2 cores) or paper (GA-DDPG's sizes, for a GPU); "
                                 "sets the defaults shown here", choices=tuple(PRESET_DEFAULTS), default_text="cpu")
-    objects: str = option("train", "train (procedural shapes), ycb, or a mesh file / folder (needs --scale)")
+    objects: str = option("train", "train (procedural shapes), ycb, a mesh file / folder (needs --scale), or a "
+                                   "comma-separated list of these (train,meshes/: both in one batch)")
     scale: float | None = option(None, "mesh units -> metres, for mesh paths (of --objects and --eval-objects)")
     object_count: int = option(500, "procedural training shapes (--objects train)")
-    eval_objects: str = option("ycb", "objects of the periodic evaluation")
+    eval_objects: str = option("ycb", "objects of the periodic evaluation (as --objects)")
     num_envs: int = option(32, "envs per rollout iteration (one episode each)")
     batch_size: int = option(128, "transitions per update: half expert buffer, half online buffer")
     updates: int = option(7_500, "gradient updates in all (the run's length)")
