@@ -161,3 +161,30 @@ def test_a_quick_failure_prints_no_progress_before_its_error(caplog):
         with pytest.raises(ValueError, match="bad 1"):
             list(library.parallel_map(refuse, [1, 2], "meshes", workers=1))
     assert not caplog.records
+
+
+def test_a_union_of_convex_pieces_keeps_its_pieces_without_coacd(tmp_path, monkeypatch):
+    """pybullet's random_urdfs OBJs are V-HACD unions of convex pieces (2-127 per file; CoACD took 70-315 s on
+    one of them on the loaded 2-core machine): up to MAX_PARTS pieces are kept as they are."""
+    import coacd
+
+    from gatac_jax.objects import mesh_import
+
+    calls = []
+    real = coacd.run_coacd
+    monkeypatch.setattr(coacd, "run_coacd", lambda *a, **k: (calls.append(1), real(*a, **k))[1])
+
+    def pieces(count):
+        boxes = [trimesh.creation.box(extents=[20, 30, 40]) for _ in range(count)]
+        for i, b in enumerate(boxes):
+            b.apply_translation([15.0 * i, 0, 0])  # overlapping neighbours, as V-HACD's pieces overlap
+        path = tmp_path / f"pieces{count}.obj"
+        trimesh.util.concatenate(boxes).export(str(path))
+        return path
+
+    obj = mesh_import.import_object(pieces(3), SCALE)
+    assert len(obj.parts) == 3 and not calls
+    np.testing.assert_allclose(sorted(np.ptp(np.asarray(p.vertices), axis=0)[0] for p in obj.parts),
+                               [0.02] * 3, atol=1e-9)
+    obj = mesh_import.import_object(pieces(mesh_import.MAX_PARTS + 1), SCALE)
+    assert calls and len(obj.parts) <= mesh_import.MAX_PARTS

@@ -1,8 +1,9 @@
 """Import of user meshes (OBJ/STL/PLY/GLB, a file or a folder) as target objects.
 
 Each file is loaded with trimesh, validated (finite, non-degenerate, watertight or repairable), scaled to metres by
-an explicit `scale`, centred on its bounding box, and split into convex parts: by CoACD when the optional
-`decomposition` extra is installed, else by its convex hull (with a warning). The parts become MJX mesh geoms
+an explicit `scale`, centred on its bounding box, and split into at most `MAX_PARTS` convex parts: a file that is
+already a union of that many separate convex pieces keeps them; others go to CoACD when the optional
+`decomposition` extra is installed, else become their convex hull (with a warning). The parts become MJX mesh geoms
 (hulls capped at `MAX_HULL_VERTICES`, as MJX's convex collider needs, `mjx_notes.md` §4.1). Any problem raises
 `MeshImportError` whose one-line message names the file and the problem.
 """
@@ -19,6 +20,7 @@ from gatac_jax.sim.object_spec import ObjectSpec, Part
 
 MESH_SUFFIXES = (".obj", ".stl", ".ply", ".glb", ".gltf")
 MAX_HULL_VERTICES = 32
+MAX_PARTS = 8  # convex pieces per object: each is a mesh slot, which costs in every env of a batch
 MIN_EXTENT, MAX_EXTENT = 0.01, 0.5  # m: what a table-top gripper can sensibly grasp
 DEFAULT_DENSITY = 400.0  # kg/m^3
 
@@ -86,8 +88,13 @@ def load_mesh(path: Path, scale: float) -> trimesh.Trimesh:
     return mesh
 
 
-def convex_parts(mesh: trimesh.Trimesh, path: Path, max_parts: int = 8) -> list[np.ndarray]:
-    """Vertex arrays of convex pieces whose union approximates `mesh`: CoACD if installed, else the hull."""
+def convex_parts(mesh: trimesh.Trimesh, path: Path, max_parts: int = MAX_PARTS) -> list[np.ndarray]:
+    """Vertex arrays of convex pieces whose union approximates `mesh`. A file that already is a union of 2 to
+    `max_parts` separate convex pieces (what V-HACD writes, e.g. pybullet's random_urdfs) keeps its pieces;
+    otherwise CoACD decomposes it if installed, else its convex hull is used."""
+    pieces = mesh.split(only_watertight=False)
+    if 2 <= len(pieces) <= max_parts and all(p.is_convex for p in pieces):
+        return [np.asarray(p.vertices) for p in pieces]
     try:
         import coacd
     except ImportError:
