@@ -165,26 +165,51 @@ def test_a_quick_failure_prints_no_progress_before_its_error(caplog):
 
 def test_a_union_of_convex_pieces_keeps_its_pieces_without_coacd(tmp_path, monkeypatch):
     """pybullet's random_urdfs OBJs are V-HACD unions of convex pieces (2-127 per file; CoACD took 70-315 s on
-    one of them on the loaded 2-core machine): up to MAX_PARTS pieces are kept as they are."""
+    one of them on the loaded 2-core machine, and was still running on a 126-piece one after 20 minutes): they
+    keep their pieces, merged down to MAX_PARTS where there are more, without CoACD."""
     import coacd
 
     from gatac_jax.objects import mesh_import
+    from gatac_jax.objects.surface import signed_distance
 
     calls = []
     real = coacd.run_coacd
     monkeypatch.setattr(coacd, "run_coacd", lambda *a, **k: (calls.append(1), real(*a, **k))[1])
 
-    def pieces(count):
+    def pieces(count, step=15.0):
         boxes = [trimesh.creation.box(extents=[20, 30, 40]) for _ in range(count)]
         for i, b in enumerate(boxes):
-            b.apply_translation([15.0 * i, 0, 0])  # overlapping neighbours, as V-HACD's pieces overlap
-        path = tmp_path / f"pieces{count}.obj"
+            b.apply_translation([step * i, 0, 0])  # overlapping neighbours, as V-HACD's pieces overlap
+        path = tmp_path / f"pieces{count}-{step:g}.obj"
         trimesh.util.concatenate(boxes).export(str(path))
-        return path
+        return path, trimesh.util.concatenate(boxes)
 
-    obj = mesh_import.import_object(pieces(3), SCALE)
+    path, _ = pieces(3)
+    obj = mesh_import.import_object(path, SCALE)
     assert len(obj.parts) == 3 and not calls
     np.testing.assert_allclose(sorted(np.ptp(np.asarray(p.vertices), axis=0)[0] for p in obj.parts),
                                [0.02] * 3, atol=1e-9)
-    obj = mesh_import.import_object(pieces(mesh_import.MAX_PARTS + 1), SCALE)
-    assert calls and len(obj.parts) <= mesh_import.MAX_PARTS
+    path, union = pieces(mesh_import.MAX_PARTS + 3)
+    obj = mesh_import.import_object(path, SCALE)
+    assert not calls and len(obj.parts) == mesh_import.MAX_PARTS
+    # Merging fills nothing here (the boxes' hulls are boxes): every piece's corners are on the parts' surface.
+    corners = (union.vertices - union.bounds.mean(axis=0)) * SCALE
+    np.testing.assert_allclose(signed_distance(obj, corners), 0.0, atol=1e-9)
+    # Two pieces that share an edge (as two of random_urdfs/523's pieces do): the union is not watertight as a
+    # whole (that edge has four faces), and hole filling cannot change that; it is still a union of convex pieces.
+    a, b = trimesh.creation.box(extents=[20, 30, 40]), trimesh.creation.box(extents=[20, 30, 40])
+    b.apply_translation([20, 30, 0])
+    path = tmp_path / "edge.obj"
+    trimesh.util.concatenate([a, b]).export(str(path))
+    assert not trimesh.load(str(path), force="mesh").is_watertight
+    assert len(mesh_import.import_object(path, SCALE).parts) == 2 and not calls
+
+
+def test_merging_pieces_joins_the_pair_that_adds_least_volume():
+    from gatac_jax.objects import mesh_import
+
+    cube = trimesh.creation.box(extents=[1, 1, 1]).vertices
+    far, next_to_it, other = cube + [10, 0, 0], cube + [1, 0, 0], cube + [0, 0, 3]
+    merged = mesh_import.merge_pieces([cube, far, next_to_it, other], 3)
+    sizes = sorted(tuple(np.ptp(m, axis=0)) for m in merged)
+    assert sizes == [(1, 1, 1), (1, 1, 1), (2, 1, 1)]  # the cube and its neighbour, whose hull adds nothing

@@ -2,7 +2,8 @@
 
 Each file is loaded with trimesh, validated (finite, non-degenerate, watertight or repairable), scaled to metres by
 an explicit `scale`, centred on its bounding box, and split into at most `MAX_PARTS` convex parts: a file that is
-already a union of that many separate convex pieces keeps them; others go to CoACD when the optional
+already a union of separate closed convex pieces (V-HACD's output) keeps them, merged greedily down to
+`MAX_PARTS` (`merge_pieces`), and need not be watertight as a whole; others go to CoACD when the optional
 `decomposition` extra is installed, else become their convex hull (with a warning). The parts become MJX mesh geoms
 (hulls capped at `MAX_HULL_VERTICES`, as MJX's convex collider needs, `mjx_notes.md` §4.1). Any problem raises
 `MeshImportError` whose one-line message names the file and the problem.
@@ -14,6 +15,7 @@ import logging
 from pathlib import Path
 
 import numpy as np
+import scipy.spatial
 import trimesh
 
 from gatac_jax.sim.object_spec import ObjectSpec, Part
@@ -66,7 +68,8 @@ def load_mesh(path: Path, scale: float) -> trimesh.Trimesh:
     mesh.update_faces(mesh.nondegenerate_faces())
     if len(mesh.faces) < 4:
         raise MeshImportError(f"{path}: degenerate (fewer than 4 non-degenerate triangles)")
-    if not mesh.is_watertight:
+    pieces = convex_pieces(mesh)  # a union of closed convex pieces need not be watertight as a whole
+    if not mesh.is_watertight and pieces is None:
         try:  # fills triangle and quad holes only (use_fan=False): a larger hole's fan may cut through the shape
             trimesh.repair.fill_holes(mesh)
         except ImportError as err:  # trimesh finds the holes with networkx, a dependency that may be missing
@@ -79,22 +82,65 @@ def load_mesh(path: Path, scale: float) -> trimesh.Trimesh:
     if not MIN_EXTENT <= size <= MAX_EXTENT:
         raise MeshImportError(f"{path}: {size:.4g} m across after scale {scale}; expected {MIN_EXTENT}-{MAX_EXTENT} "
                               "m (pass the --scale that converts its units to metres)")
-    if abs(mesh.volume) < 1e-9 or np.min(mesh.extents) < 1e-4:
+    if abs(volume(mesh)) < 1e-9 or np.min(mesh.extents) < 1e-4:
         raise MeshImportError(f"{path}: degenerate (no volume after scaling)")
-    if mesh.volume < 0:
+    if pieces is None and mesh.volume < 0:
         mesh.invert()
     low, high = mesh.bounds
     mesh.apply_translation([-(low[0] + high[0]) / 2, -(low[1] + high[1]) / 2, -(low[2] + high[2]) / 2])
     return mesh
 
 
+def convex_pieces(mesh: trimesh.Trimesh) -> list[trimesh.Trimesh] | None:
+    """The separate pieces of `mesh` if it has at least 2 and each is a closed convex surface (a union of convex
+    pieces, as V-HACD writes them; they may touch or share faces, so the union need not be watertight), else
+    None."""
+    pieces = mesh.split(only_watertight=False, repair=False)
+    if len(pieces) < 2 or not all(p.is_watertight and p.is_convex for p in pieces):
+        return None
+    return list(pieces)
+
+
+def volume(mesh: trimesh.Trimesh) -> float:
+    """The mesh's volume (m^3 after scaling): a union of convex pieces' is the sum of theirs (overlaps counted
+    twice, as for an object's parts, `ObjectSpec.density`)."""
+    pieces = convex_pieces(mesh)
+    return float(mesh.volume) if pieces is None else float(sum(p.volume for p in pieces))
+
+
+def merge_pieces(pieces: list[np.ndarray], max_parts: int) -> list[np.ndarray]:
+    """Vertex arrays (n, 3) of convex pieces merged greedily down to `max_parts`: each step replaces the pair
+    whose merged convex hull adds the least volume to the two pieces by that hull. A pair's cost is computed once
+    and only the new piece's pairs after a merge, so 127 pieces take ~16 000 small hulls."""
+    pieces = [np.asarray(p, np.float64) for p in pieces]
+    vol = [float(scipy.spatial.ConvexHull(p).volume) for p in pieces]
+    alive = set(range(len(pieces)))
+
+    def cost(i: int, j: int) -> float:
+        return float(scipy.spatial.ConvexHull(np.concatenate([pieces[i], pieces[j]])).volume) - vol[i] - vol[j]
+
+    costs = {(i, j): cost(i, j) for i in alive for j in alive if i < j}
+    while len(alive) > max_parts:
+        i, j = min(costs, key=costs.get)
+        merged = np.concatenate([pieces[i], pieces[j]])
+        pieces.append(merged[scipy.spatial.ConvexHull(merged).vertices])
+        vol.append(float(scipy.spatial.ConvexHull(pieces[-1]).volume))
+        alive -= {i, j}
+        costs = {k: c for k, c in costs.items() if i not in k and j not in k}
+        new = len(pieces) - 1
+        costs.update({(k, new): cost(k, new) for k in alive})
+        alive.add(new)
+    return [pieces[k] for k in sorted(alive)]
+
+
 def convex_parts(mesh: trimesh.Trimesh, path: Path, max_parts: int = MAX_PARTS) -> list[np.ndarray]:
-    """Vertex arrays of convex pieces whose union approximates `mesh`. A file that already is a union of 2 to
-    `max_parts` separate convex pieces (what V-HACD writes, e.g. pybullet's random_urdfs) keeps its pieces;
-    otherwise CoACD decomposes it if installed, else its convex hull is used."""
-    pieces = mesh.split(only_watertight=False)
-    if 2 <= len(pieces) <= max_parts and all(p.is_convex for p in pieces):
-        return [np.asarray(p.vertices) for p in pieces]
+    """Vertex arrays of convex pieces whose union approximates `mesh`. A file that already is a union of separate
+    convex pieces (what V-HACD writes, e.g. pybullet's random_urdfs) keeps its pieces, merged down to `max_parts`
+    by `merge_pieces` where it has more; otherwise CoACD decomposes it if installed, else its convex hull is
+    used."""
+    pieces = convex_pieces(mesh)
+    if pieces is not None:
+        return merge_pieces([np.asarray(p.vertices) for p in pieces], max_parts)
     try:
         import coacd
     except ImportError:
@@ -129,7 +175,7 @@ def import_object(path: str | Path, scale: float, density: float = DEFAULT_DENSI
                   for v in convex_parts(mesh, path))
     if not parts:
         raise MeshImportError(f"{path}: convex decomposition returned no usable piece")
-    mass = float(np.clip(mesh.volume * density, 0.01, 2.0))
+    mass = float(np.clip(volume(mesh) * density, 0.01, 2.0))
     return ObjectSpec(path.stem, parts, mass, friction)
 
 
