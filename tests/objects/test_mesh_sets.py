@@ -213,3 +213,15 @@ def test_merging_pieces_joins_the_pair_that_adds_least_volume():
     merged = mesh_import.merge_pieces([cube, far, next_to_it, other], 3)
     sizes = sorted(tuple(np.ptp(m, axis=0)) for m in merged)
     assert sizes == [(1, 1, 1), (1, 1, 1), (2, 1, 1)]  # the cube and its neighbour, whose hull adds nothing
+
+
+def test_a_new_import_version_is_a_new_cache_entry(tmp_path, counted, monkeypatch):
+    folder = tmp_path / "meshes"
+    folder.mkdir()
+    _box(folder / "a.obj", [50, 50, 80])
+    library.object_set(str(folder), SCALE)
+    library.object_set(str(folder), SCALE)
+    assert counted["import"] == ["a.obj"]
+    monkeypatch.setattr(library, "IMPORT_VERSION", library.IMPORT_VERSION + 1)
+    library.object_set(str(folder), SCALE)
+    assert counted["import"] == ["a.obj", "a.obj"]

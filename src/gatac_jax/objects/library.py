@@ -35,7 +35,7 @@ import numpy as np
 from gatac_jax.jax_setup import cache_root
 from gatac_jax.objects import procedural, ycb
 from gatac_jax.objects.grasps import MAX_CANDIDATES, sample_grasps
-from gatac_jax.objects.mesh_import import import_object, mesh_files
+from gatac_jax.objects.mesh_import import IMPORT_VERSION, import_object, mesh_files
 from gatac_jax.sim.object_spec import ObjectSpec, Part
 
 log = logging.getLogger(__name__)
@@ -205,8 +205,9 @@ def _one_set(name: str, scale: float | None, count: int, seed: int) -> tuple[Obj
 
 
 def mesh_key(path: Path, scale: float) -> str:
-    """The cache key of one mesh file imported at `scale`: a hash of its bytes and the scale."""
-    digest = hashlib.sha256(f"scale={float(scale)!r}\n".encode())
+    """The cache key of one mesh file imported at `scale`: a hash of its bytes, the scale and
+    `mesh_import.IMPORT_VERSION` (the version of what an import does)."""
+    digest = hashlib.sha256(f"scale={float(scale)!r}\nimport={IMPORT_VERSION}\n".encode())
     digest.update(path.read_bytes())
     return f"meshfile-{digest.hexdigest()[:20]}"
 
