@@ -30,9 +30,9 @@ def test_objects_without_grasps_are_failures_in_overall():
 
 
 def test_the_gate_on_a_mesh_folder_counts_every_mesh(tmp_path, monkeypatch, capsys):
-    """The gate CLI on two meshes, one without a grasp (the wedge of tests/objects/test_mesh_sets.py), with the
-    episodes replaced by a stand-in that lifts every object it is given: the graspless mesh's episodes must
-    come out as failures in `overall`."""
+    """The gate CLI on three meshes, one without a grasp (the wedge of tests/objects/test_mesh_sets.py) and one
+    that cannot be imported (5 mm across), with the episodes replaced by a stand-in that lifts every object it is
+    given: the two others' episodes must come out as failures in `overall`."""
     monkeypatch.setenv("GATAC_JAX_CACHE", str(tmp_path / "cache"))
     monkeypatch.setattr(gate, "enable_compilation_cache", lambda: None)  # the shared XLA cache stays put
     run = {}
@@ -49,14 +49,18 @@ def test_the_gate_on_a_mesh_folder_counts_every_mesh(tmp_path, monkeypatch, caps
     trimesh.creation.box(extents=[50, 50, 80]).export(str(folder / "a_box.obj"))
     wedge = np.array([[0, 0, 0], [60, 0, 0], [0, 40, 0], [0, 0, 70], [60, 0, 70], [0, 40, 70]], float)
     trimesh.convex.convex_hull(wedge).export(str(folder / "b_wedge.obj"))
+    trimesh.creation.box(extents=[5, 5, 5]).export(str(folder / "c_tiny.obj"))
     out = tmp_path / "gate.json"
-    assert gate.main(["--objects", str(folder), "--scale", "0.001", "--camera", "none", "--episodes", "7",
+    assert gate.main(["--objects", str(folder), "--scale", "0.001", "--camera", "none", "--episodes", "8",
                       "--json", str(out)]) == 0
-    assert run == {"objects": 1, "episodes": 4}  # the box's share of 7 over 2 objects; the wedge is not run
+    assert run == {"objects": 1, "episodes": 3}  # the box's share of 8 over 3 objects; the others are not run
     result = json.loads(out.read_text())
-    assert result["objects"]["a_box"]["success"] == 1.0 and result["objects"]["a_box"]["episodes"] == 4
+    assert result["objects"]["a_box"]["success"] == 1.0 and result["objects"]["a_box"]["episodes"] == 3
     assert result["objects"]["b_wedge"] == {"success": 0.0, "episodes": 3, "grasps": 0}
-    assert result["overall"] == 4 / 7 and result["overall_with_grasps"] == 1.0
-    assert result["without_grasps"] == ["b_wedge"]
+    tiny = result["objects"]["c_tiny"]
+    assert (tiny["success"], tiny["episodes"]) == (0.0, 2) and "0.005 m across" in tiny["refused"]
+    assert result["overall"] == 3 / 8 and result["overall_with_grasps"] == 1.0
+    assert result["without_grasps"] == ["b_wedge"] and list(result["refused"]) == ["c_tiny"]
     printed = capsys.readouterr().out
-    assert "1 of 2 objects have no collision-free grasp: their 3 episodes count as failures" in printed
+    assert ("2 of 3 objects count as failures over their 5 episodes, unrun: 1 without a collision-free grasp, "
+            "1 that could not be imported") in printed

@@ -225,3 +225,26 @@ def test_a_new_import_version_is_a_new_cache_entry(tmp_path, counted, monkeypatc
     monkeypatch.setattr(library, "IMPORT_VERSION", library.IMPORT_VERSION + 1)
     library.object_set(str(folder), SCALE)
     assert counted["import"] == ["a.obj", "a.obj"]
+
+
+def test_a_mesh_that_cannot_be_imported_is_left_out_of_a_folder_with_its_reason(tmp_path, counted, caplog):
+    """random_urdfs/824 is 8 mm across at scale 0.015: one such mesh must not refuse the other 499. A folder
+    leaves it out with a warning (cached: a second run does not import it again); the file alone is an error."""
+    from gatac_jax.objects.mesh_import import MeshImportError
+
+    folder = tmp_path / "meshes"
+    folder.mkdir()
+    _box(folder / "a.obj", [50, 50, 80])
+    tiny = _box(folder / "b_tiny.obj", [5, 5, 5])
+    with caplog.at_level(logging.WARNING, logger="gatac_jax.objects.library"):
+        lib = library.load(str(folder), SCALE)
+    assert lib.names == ["a"] and [n for n, _ in lib.refused] == ["b_tiny"]
+    assert "0.005 m across" in lib.refused[0][1] and "leaving out 1 of 2 meshes" in caplog.text
+    counted["import"].clear()
+    assert [o.name for o in library.object_set(str(folder), SCALE)] == ["a"] and counted["import"] == []
+    with pytest.raises(MeshImportError, match="0.005 m across"):
+        library.object_set(str(tiny), SCALE)
+    a = folder / "a.obj"
+    a.write_text("not a mesh\n")  # now none of the folder's meshes can be imported
+    with pytest.raises(MeshImportError, match="none of its 2 meshes can be imported"):
+        library.object_set(str(folder), SCALE)

@@ -2,8 +2,9 @@
 
 Episodes are spread round-robin over the objects (so `--episodes 1000` on the 500 training shapes runs each twice)
 and run in batches of `--num-envs` inside one compiled program. Every object of the set counts: one without a
-collision-free grasp gets its round-robin share of the episodes as failures, without running them (the expert has
-nothing to follow), so `overall` is over the whole set; `overall_with_grasps` is over the objects that have one.
+collision-free grasp, or a mesh of a folder that could not be imported, gets its round-robin share of the episodes
+as failures, without running them (the expert has nothing to follow), so `overall` is over the whole set;
+`overall_with_grasps` is over the objects that were run.
 """
 
 from __future__ import annotations
@@ -71,20 +72,26 @@ def share_episodes(episodes: int, num_objects: int) -> np.ndarray:
 
 
 def gate_result(names: list[str], grasps: np.ndarray, out: dict[str, np.ndarray], without_grasps: list[str],
-                episodes: int) -> dict:
+                episodes: int, refused: list[tuple[str, str]] = ()) -> dict:
     """The gate's result over every object of a set: `names` (K,) the objects with grasps, `grasps` (K,) their
     grasp counts, `out` what `rollout.round_robin` returned for them (success (K,) rates, episodes (K,), overall,
-    steps); `without_grasps` the names of the set's objects without a grasp, which follow the K in the set's
-    round-robin order, and `episodes` the episodes over the whole set. An object without grasps counts its share
-    (`share_episodes`) as failures; objects with no episode (fewer episodes than objects) are left out."""
-    share = share_episodes(episodes, len(names) + len(without_grasps))[len(names):]
+    steps); `without_grasps` the names of the set's objects without a grasp and `refused` (name, reason) its
+    meshes that could not be imported, which follow the K in that order in the set's round-robin order, and
+    `episodes` the episodes over the whole set. Each of those counts its share (`share_episodes`) as failures;
+    objects with no episode (fewer episodes than objects) are left out."""
+    failed = list(without_grasps) + [n for n, _ in refused]
+    share = share_episodes(episodes, len(names) + len(failed))[len(names):]
+    reasons = dict(refused)
     objects = {n: {"success": float(out["success"][i]), "episodes": int(out["episodes"][i]),
                    "grasps": int(grasps[i])} for i, n in enumerate(names) if out["episodes"][i]}
-    objects |= {n: {"success": 0.0, "episodes": int(k), "grasps": 0} for n, k in zip(without_grasps, share) if k}
+    objects |= {n: {"success": 0.0, "episodes": int(k), "grasps": 0} | ({"refused": reasons[n]} if n in reasons
+                                                                          else {})
+                for n, k in zip(failed, share) if k}
     successes = float(np.sum(out["success"] * out["episodes"]))
     counted = int(np.sum(out["episodes"])) + int(share.sum())
     return {"objects": objects, "overall": successes / max(counted, 1),
             "overall_with_grasps": float(out["overall"]), "without_grasps": list(without_grasps),
+            "refused": reasons,
             "median_steps": float(np.median(out["steps"])) if len(out["steps"]) else float("nan")}
 
 
@@ -109,7 +116,8 @@ def main(argv=None) -> int:
     except (MeshImportError, ValueError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
-    num_set = len(lib.objects) + len(lib.without_grasps)  # every object of the set counts (module docstring)
+    failed = len(lib.without_grasps) + len(lib.refused)
+    num_set = len(lib.objects) + failed  # every object of the set counts (module docstring)
     episodes = args.episodes or (1000 if args.objects == "train" else 30 * num_set)
     # The objects with grasps come first in the round-robin order, so theirs is the first part of the share.
     episodes_run = int(share_episodes(episodes, num_set)[: len(lib.objects)].sum())
@@ -132,7 +140,8 @@ def main(argv=None) -> int:
 
     out = (rollout.round_robin(run_batch, k, episodes_run, args.num_envs, args.seed, progress) if episodes_run
            else {"success": np.zeros(k), "episodes": np.zeros(k, int), "overall": 0.0, "steps": np.zeros(0)})
-    result = gate_result(lib.names, lib.grasp_valid.sum(axis=1), out, list(lib.without_grasps), episodes)
+    result = gate_result(lib.names, lib.grasp_valid.sum(axis=1), out, list(lib.without_grasps), episodes,
+                         list(lib.refused))
     rows = result["objects"]
     worst = sorted(rows.items(), key=lambda kv: kv[1]["success"])
     print(f"\n{'object':<34} {'success':>8} {'episodes':>9} {'grasps':>7}")
@@ -142,10 +151,12 @@ def main(argv=None) -> int:
         print(f"... ({len(rows) - 20} more objects; the 20 worst are shown)")
     total = sum(row["episodes"] for row in rows.values())
     print(f"{'overall':<34} {result['overall']:>8.3f} {total:>9d}")
-    if lib.without_grasps:
-        failed = total - int(out["episodes"].sum())
-        print(f"{len(lib.without_grasps)} of {num_set} objects have no collision-free grasp: their {failed} "
-              f"episodes count as failures (over the {k} with grasps: {result['overall_with_grasps']:.3f})")
+    if failed:
+        print(f"{failed} of {num_set} objects count as failures over their {total - int(out['episodes'].sum())} "
+              f"episodes, unrun: {len(lib.without_grasps)} without a collision-free grasp, {len(lib.refused)} "
+              f"that could not be imported (over the {k} run: {result['overall_with_grasps']:.3f})")
+        for name, reason in lib.refused:
+            print(f"  not imported: {reason}")
     print(f"median steps before the close: {result['median_steps']:.0f}")
     if args.json:
         with open(args.json, "w") as f:

@@ -35,7 +35,7 @@ import numpy as np
 from gatac_jax.jax_setup import cache_root
 from gatac_jax.objects import procedural, ycb
 from gatac_jax.objects.grasps import MAX_CANDIDATES, sample_grasps
-from gatac_jax.objects.mesh_import import IMPORT_VERSION, import_object, mesh_files
+from gatac_jax.objects.mesh_import import IMPORT_VERSION, MeshImportError, import_object, mesh_files
 from gatac_jax.sim.object_spec import ObjectSpec, Part
 
 log = logging.getLogger(__name__)
@@ -212,13 +212,30 @@ def mesh_key(path: Path, scale: float) -> str:
     return f"meshfile-{digest.hexdigest()[:20]}"
 
 
-def _import(args: tuple[Path, float]) -> ObjectSpec:
-    return import_object(*args)
+def _import(args: tuple[Path, float]) -> dict[str, Any]:
+    """The cache document of one file: {"object": spec} or, for a file that cannot be imported, {"error": its
+    one-line message}."""
+    try:
+        return {"object": spec_to_json(import_object(*args))}
+    except MeshImportError as err:
+        return {"error": str(err)}
 
 
 def mesh_entries(name: str, scale: float | None) -> list[tuple[str, ObjectSpec]]:
     """(cache key, object) of every mesh file at path `name`, in file order; each object is named after its
-    file's stem. Imports (and caches) only the files whose key is not cached yet."""
+    file's stem. Imports (and caches) only the files whose key is not cached yet. A single file that cannot be
+    imported raises its `MeshImportError`; in a folder of several such a file is left out with a warning that
+    gives its reason (`refused_meshes` lists them; the expert gate counts them as failures), so that one bad
+    mesh of 500 does not refuse the other 499. Refusals are cached too."""
+    return _mesh_entries(name, scale)[0]
+
+
+def refused_meshes(name: str, scale: float | None) -> list[tuple[str, str]]:
+    """(name, reason) of every file at mesh path `name` that cannot be imported (see `mesh_entries`)."""
+    return _mesh_entries(name, scale)[1]
+
+
+def _mesh_entries(name: str, scale: float | None) -> tuple[list[tuple[str, ObjectSpec]], list[tuple[str, str]]]:
     if not Path(name).exists():  # before the scale: a misspelt "ycb" is not a mesh without --scale
         raise ValueError(f"objects {name!r}: not train, ycb or an existing mesh file or folder")
     if scale is None:
@@ -227,15 +244,25 @@ def mesh_entries(name: str, scale: float | None) -> list[tuple[str, ObjectSpec]]
     keys = [mesh_key(f, scale) for f in files]
     docs = [_read_json(k) for k in keys]
     missing = [i for i, d in enumerate(docs) if d is None]
-    for j, obj in parallel_map(_import, [(files[i], scale) for i in missing], f"importing meshes of {name}"):
+    for j, doc in parallel_map(_import, [(files[i], scale) for i in missing], f"importing meshes of {name}"):
         i = missing[j]
-        docs[i] = {"object": spec_to_json(obj), "file": files[i].name}
+        docs[i] = doc | {"file": files[i].name}
         _write_json(keys[i], docs[i])
+    refused = [(f.stem, d["error"]) for f, d in zip(files, docs) if "error" in d]
+    if refused and len(files) == 1:
+        raise MeshImportError(refused[0][1])
     if missing:
         progress_log.info("%s: %d meshes, %d imported, %d from the cache", name, len(files), len(missing),
                           len(files) - len(missing))
-    return [(k, dataclasses.replace(spec_from_json(d["object"]), name=f.stem))
-            for k, f, d in zip(keys, files, docs)]
+    if refused:
+        log.warning("%s: leaving out %d of %d meshes that cannot be imported: %s%s", name, len(refused),
+                    len(files), "; ".join(reason for _, reason in refused[:5]),
+                    f"; and {len(refused) - 5} more" if len(refused) > 5 else "")
+        if len(refused) == len(files):
+            raise MeshImportError(f"{name}: none of its {len(files)} meshes can be imported ({refused[0][1]})")
+    entries = [(k, dataclasses.replace(spec_from_json(d["object"]), name=f.stem))
+               for k, f, d in zip(keys, files, docs) if "object" in d]
+    return entries, refused
 
 
 def recipe_key(name: str, scale: float | None, count: int, seed: int) -> str:
@@ -254,12 +281,14 @@ class ObjectLibrary:
     """Objects with their grasp sets: grasp_poses (K, G, 4, 4) hand poses in the object frame, padded with the
     identity where grasp_valid (K, G) is False. `without_grasps`: the names of the set's objects that have no
     collision-free grasp, left out of `objects` (the expert cannot act on them; the gate counts them as
-    failures)."""
+    failures); `refused`: (name, reason) of the meshes of a folder that could not be imported (`mesh_entries`),
+    which the gate counts as failures too."""
 
     objects: tuple[ObjectSpec, ...]
     grasp_poses: np.ndarray
     grasp_valid: np.ndarray
     without_grasps: tuple[str, ...] = ()
+    refused: tuple[tuple[str, str], ...] = ()
 
     @property
     def names(self) -> list[str]:
@@ -298,15 +327,16 @@ def compute_grasps(objects: tuple[ObjectSpec, ...], workers: int | None = None, 
 
 
 def _set_grasps(name: str, scale: float | None, count: int, seed: int, max_grasps: int
-                ) -> tuple[tuple[ObjectSpec, ...], dict[str, np.ndarray]]:
-    """One component's objects and padded grasp arrays: a procedural or proxy set's from its set file, a mesh
-    path's from each file's own entry (computing only the missing ones)."""
+                ) -> tuple[tuple[ObjectSpec, ...], dict[str, np.ndarray], list[tuple[str, str]]]:
+    """One component's objects, padded grasp arrays and refused meshes (name, reason): a procedural or proxy
+    set's from its set file, a mesh path's from each file's own entry (computing only the missing ones)."""
     suffix = "" if max_grasps == MAX_GRASPS else f"-g{max_grasps}"
     if name in ("train", "ycb"):
         objects = _one_set(name, scale, count, seed)
         key = recipe_key(name, scale, count, seed)
-        return objects, cached_arrays(f"{key}-grasps{suffix}", lambda: compute_grasps(objects, max_grasps=max_grasps))
-    entries = mesh_entries(name, scale)
+        return objects, cached_arrays(f"{key}-grasps{suffix}",
+                                      lambda: compute_grasps(objects, max_grasps=max_grasps)), []
+    entries, refused = _mesh_entries(name, scale)
     keys = [f"{k}-grasps{suffix}" for k, _ in entries]
     rows = [_read_npz(k) for k in keys]
     missing = [i for i, r in enumerate(rows) if r is None]
@@ -317,7 +347,7 @@ def _set_grasps(name: str, scale: float | None, count: int, seed: int, max_grasp
 
     compute_grasps(tuple(entries[i][1] for i in missing), max_grasps=max_grasps, on_object=store)
     objects = tuple(obj for _, obj in entries)
-    return objects, {k: np.stack([r[k] for r in rows]) for k in ("grasp_poses", "grasp_valid")}
+    return objects, {k: np.stack([r[k] for r in rows]) for k in ("grasp_poses", "grasp_valid")}, refused
 
 
 def load(name: str, scale: float | None = None, count: int = TRAIN_COUNT, seed: int = 0,
@@ -329,9 +359,10 @@ def load(name: str, scale: float | None = None, count: int = TRAIN_COUNT, seed: 
     (neither the expert nor the training protocol can use them) with a warning that names them, and are listed
     in `ObjectLibrary.without_grasps`; a set in which no object has a grasp is an error.
     """
-    objects, poses, valid = (), [], []
+    objects, poses, valid, refused = (), [], [], []
     for part in components(name, scale):
-        objs, arrays = _set_grasps(part, scale, count, seed, max_grasps)
+        objs, arrays, left_out = _set_grasps(part, scale, count, seed, max_grasps)
+        refused += left_out
         objects += objs
         poses.append(arrays["grasp_poses"])
         valid.append(arrays["grasp_valid"])
@@ -349,4 +380,5 @@ def load(name: str, scale: float | None = None, count: int = TRAIN_COUNT, seed: 
         raise ValueError(f"objects {name!r}: no object has a collision-free grasp")
     log.info("%s: %d objects, %d grasps (min %d, median %d per object)", name, int(keep.sum()),
              int(counts.sum()), int(counts[keep].min()), int(np.median(counts[keep])))
-    return ObjectLibrary(tuple(o for o, k in zip(objects, keep) if k), poses[keep], valid[keep], dropped)
+    return ObjectLibrary(tuple(o for o, k in zip(objects, keep) if k), poses[keep], valid[keep], dropped,
+                         tuple(refused))
