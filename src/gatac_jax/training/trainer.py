@@ -291,6 +291,7 @@ class Trainer:
         for `evaluator` (default: the training objects)."""
         self.config = config
         self.agent_config = config.agent_config()
+        self.without_grasps = library.without_grasps  # the set's objects left out: no collision-free grasp
         self.env = GraspEnv(library.objects, config.env_config())
         self.expert = Expert(self.env, library.grasp_poses, library.grasp_valid,
                              ExpertConfig(follow_margin=config.expert_follow_margin))
