@@ -27,7 +27,7 @@ import time
 import jax
 import jax.numpy as jnp
 
-from gatac_jax.cli import ArgumentParser, output_file
+from gatac_jax.cli import ArgumentParser, output_file, quiet_logging
 from gatac_jax.jax_setup import batch_sharding, enable_compilation_cache, shard_batch
 from gatac_jax.learn.losses import ALGOS
 from gatac_jax.sim.camera import parse_camera
@@ -300,6 +300,7 @@ def main(argv: list[str] | None = None) -> int:
         if not 0.0 <= args.bad_action_rate <= 1.0:
             parser.error(f"--bad-action-rate must be in [0, 1], got {args.bad_action_rate}")
 
+    quiet_logging()  # warnings, and the object library's progress lines while a mesh set is built
     enable_compilation_cache()
     if args.what in ("env", "faults") and args.objects != "box":
         # The set is imported (and cached) here, so that a bad one is one `error:` line before any compile.
