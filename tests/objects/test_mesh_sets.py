@@ -248,3 +248,21 @@ def test_a_mesh_that_cannot_be_imported_is_left_out_of_a_folder_with_its_reason(
     a.write_text("not a mesh\n")  # now none of the folder's meshes can be imported
     with pytest.raises(MeshImportError, match="none of its 2 meshes can be imported"):
         library.object_set(str(folder), SCALE)
+
+
+def test_a_cached_refusal_names_the_file_read_now_not_the_first_copy(tmp_path, counted):
+    """The cache is keyed by a file's bytes: a copy of a refused mesh elsewhere reads the first copy's refusal,
+    and its message must name the copy (the CLIs print it as their one error line)."""
+    from gatac_jax.objects.mesh_import import MeshImportError
+
+    first, second = tmp_path / "first", tmp_path / "second"
+    first.mkdir(), second.mkdir()
+    tiny = _box(first / "tiny.obj", [5, 5, 5])
+    with pytest.raises(MeshImportError, match=str(tiny)):
+        library.object_set(str(tiny), SCALE)
+    copy = second / "tiny.obj"
+    shutil.copy(tiny, copy)
+    counted["import"].clear()
+    with pytest.raises(MeshImportError) as refused:
+        library.object_set(str(copy), SCALE)
+    assert counted["import"] == [] and str(copy) in str(refused.value) and str(first) not in str(refused.value)

@@ -214,11 +214,17 @@ def mesh_key(path: Path, scale: float) -> str:
 
 def _import(args: tuple[Path, float]) -> dict[str, Any]:
     """The cache document of one file: {"object": spec} or, for a file that cannot be imported, {"error": its
-    one-line message}."""
+    one-line message, "path": the path it names}: the cache is keyed by content, so another copy of the file
+    may read the message later, and `_refusal` names that copy instead."""
     try:
         return {"object": spec_to_json(import_object(*args))}
     except MeshImportError as err:
-        return {"error": str(err)}
+        return {"error": str(err), "path": str(args[0])}
+
+
+def _refusal(doc: dict[str, Any], path: Path) -> str:
+    """A cached refusal's message, naming `path` (the file read now) where it named the file first imported."""
+    return doc["error"].replace(doc["path"], str(path)) if "path" in doc else doc["error"]
 
 
 def mesh_entries(name: str, scale: float | None) -> list[tuple[str, ObjectSpec]]:
@@ -248,7 +254,7 @@ def _mesh_entries(name: str, scale: float | None) -> tuple[list[tuple[str, Objec
         i = missing[j]
         docs[i] = doc | {"file": files[i].name}
         _write_json(keys[i], docs[i])
-    refused = [(f.stem, d["error"]) for f, d in zip(files, docs) if "error" in d]
+    refused = [(f.stem, _refusal(d, f)) for f, d in zip(files, docs) if "error" in d]
     if refused and len(files) == 1:
         raise MeshImportError(refused[0][1])
     if missing:
