@@ -1,7 +1,8 @@
 """Benchmarks.
 
   python -m gatac_jax.bench env --batch 16,64,256 [--steps N] [--objects box|train|ycb|PATH [--scale S]] [--json FILE]
-  python -m gatac_jax.bench update --preset cpu|paper --batch 256 [--algo tac] [--steps N] [--json FILE]
+  python -m gatac_jax.bench update --preset cpu|paper --batch 256 [--algo tac] [--steps N] [--precision fp32,bf16]
+                                  [--profile DIR] [--json FILE]
   python -m gatac_jax.bench faults --episodes 100000 --batch 4096 [--objects train] [--camera 56x56] [--json FILE]
 
 `env` measures, per batch size, the compile time of the jitted batched step, then physics steps/s and env
@@ -23,6 +24,7 @@ import json
 import math
 import sys
 import time
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -52,6 +54,16 @@ def _parse_cameras(text: str) -> list[str]:
         except ValueError as err:
             raise argparse.ArgumentTypeError(str(err)) from None
     return cameras
+
+
+def _parse_precisions(text: str) -> list[str]:
+    from gatac_jax.learn.pointnet2 import PRECISIONS
+
+    names = [t.strip() for t in text.split(",") if t.strip()]
+    bad = [n for n in names if n not in PRECISIONS]
+    if not names or bad:
+        raise argparse.ArgumentTypeError(f"precisions must be among {', '.join(PRECISIONS)}; got {text!r}")
+    return names
 
 
 def _scale(text: str) -> float:
@@ -186,14 +198,16 @@ def bench_faults(episodes: int, batch: int, camera_name: str = "none", objects_n
 
 
 def bench_update(preset: str, batch: int, algo: str, steps: int, num_points: int = 1024,
-                 store_groups: bool | None = None) -> dict:
+                 store_groups: bool | None = None, precision: str = "fp32", sa2_layout: str | None = None,
+                 profile: Path | None = None) -> dict:
     """Times `steps` compiled updates at batch size `batch` on synthetic rows; returns one JSON row.
 
     Each update samples its batch from two replay buffers of 2 x batch distinct rows, as training does: with one
     fixed batch XLA hoists whatever depends on the points alone (the grouping, the gathers) out of the loop, and
     an earlier version of this benchmark timed updates ~3x faster than training ran them. `store_groups`
     (default: the preset's training default) stores the clouds' grouping with the rows, as
-    `TrainConfig.store_groups` does; otherwise every update computes it."""
+    `TrainConfig.store_groups` does; otherwise every update computes it. `precision` and `sa2_layout` are the
+    encoder's (`PointNetConfig`). `profile`: a `jax.profiler` trace of one more timed call goes to that folder."""
     from gatac_jax.learn import agent, replay
     from gatac_jax.learn.losses import Hyper, LossConfig
     from gatac_jax.learn.pointnet2 import PRESETS
@@ -201,7 +215,7 @@ def bench_update(preset: str, batch: int, algo: str, steps: int, num_points: int
 
     if store_groups is None:
         store_groups = with_preset(preset).store_groups
-    config = agent.AgentConfig(preset=preset, loss=LossConfig(algo=algo))
+    config = agent.AgentConfig(preset=preset, loss=LossConfig(algo=algo), precision=precision, sa2_layout=sa2_layout)
     key = jax.random.PRNGKey(0)
     state = agent.init(key, config, num_points)
     n = 2 * batch  # rows per buffer
@@ -244,9 +258,13 @@ def bench_update(preset: str, batch: int, algo: str, steps: int, num_points: int
     elapsed = time.perf_counter() - t0
     if not bool(jnp.isfinite(loss)):
         raise RuntimeError("non-finite loss in the update benchmark")
+    if profile is not None:
+        with jax.profiler.trace(str(profile)):
+            jax.block_until_ready(compiled(state, buffers, jax.random.PRNGKey(2)))
     return {
         "bench": "update", "preset": preset, "algo": algo, "batch": batch, "num_points": num_points,
-        "steps": steps, "store_groups": store_groups, "compile_s": round(compile_s, 2),
+        "steps": steps, "store_groups": store_groups, "precision": precision,
+        "sa2_pairs": config.encoder.sa2_uses_pairs, "compile_s": round(compile_s, 2),
         "seconds_per_update": round(elapsed / steps, 5), "updates_per_s": round(steps / elapsed, 2),
         "gflops_per_update": round(float(flops.get("flops", 0)) / 1e9, 3),
         "devices": _devices(batch),
@@ -276,6 +294,13 @@ def main(argv: list[str] | None = None) -> int:
     up.add_argument("--steps", type=int, default=20, help="timed updates (default 20)")
     up.add_argument("--store-groups", action=argparse.BooleanOptionalAction, default=None,
                     help="rows carry their stored grouping, as in training (default: cpu yes, paper no)")
+    up.add_argument("--precision", type=_parse_precisions, default=["fp32"],
+                    help="comma-separated encoder precisions: fp32, bf16 (default fp32)")
+    up.add_argument("--sa2-layout", choices=("auto", "pairs", "balls"), default="auto",
+                    help="how SA2's MLP meets its balls, the same function either way (`PointNetConfig.sa2_layout`; "
+                         "default auto: pairs when SA1 has fewer centres than SA2 has samples)")
+    up.add_argument("--profile", type=Path, metavar="DIR",
+                    help="write a jax.profiler trace of one more timed call per row to DIR/<precision>-<batch>")
     up.add_argument("--json", type=output_file, metavar="FILE", help="also write the rows as a JSON list to FILE")
     fp = sub.add_parser("faults", help="random-action stress episodes: divergences and non-finite values")
     fp.add_argument("--episodes", type=int, default=1000, help="episodes in all (default 1000)")
@@ -326,15 +351,20 @@ def main(argv: list[str] | None = None) -> int:
                 json.dump([row], f, indent=2)
         return 1 if row["nonfinite_obs"] or row["nonfinite_state"] else 0
     if args.what == "update":
-        print(f"{'preset':>6} {'algo':>5} {'batch':>6} {'groups':>7} {'compile s':>10} {'updates/s':>10} "
-              f"{'ms/update':>10} {'GFLOP/update':>13} {'devices':>8}  device")
-        for batch in args.batch:
-            row = bench_update(args.preset, batch, args.algo, args.steps, store_groups=args.store_groups)
-            rows.append(row)
-            grouping = "stored" if row["store_groups"] else "update"
-            print(f"{row['preset']:>6} {row['algo']:>5} {batch:>6} {grouping:>7} {row['compile_s']:>10.1f} "
-                  f"{row['updates_per_s']:>10.2f} {1000 * row['seconds_per_update']:>10.1f} "
-                  f"{row['gflops_per_update']:>13.2f} {row['devices']:>8}  {row['device']}", flush=True)
+        print(f"{'preset':>6} {'algo':>5} {'batch':>6} {'groups':>7} {'precision':>9} {'sa2':>5} {'compile s':>10} "
+              f"{'updates/s':>10} {'ms/update':>10} {'GFLOP/update':>13} {'devices':>8}  device")
+        sa2_layout = None if args.sa2_layout == "auto" else args.sa2_layout
+        for precision in args.precision:
+            for batch in args.batch:
+                trace = None if args.profile is None else args.profile / f"{precision}-{batch}"
+                row = bench_update(args.preset, batch, args.algo, args.steps, store_groups=args.store_groups,
+                                   precision=precision, sa2_layout=sa2_layout, profile=trace)
+                rows.append(row)
+                grouping = "stored" if row["store_groups"] else "update"
+                print(f"{row['preset']:>6} {row['algo']:>5} {batch:>6} {grouping:>7} {precision:>9} "
+                      f"{'pairs' if row['sa2_pairs'] else 'balls':>5} {row['compile_s']:>10.1f} "
+                      f"{row['updates_per_s']:>10.2f} {1000 * row['seconds_per_update']:>10.1f} "
+                      f"{row['gflops_per_update']:>13.2f} {row['devices']:>8}  {row['device']}", flush=True)
         if args.json:
             with open(args.json, "w") as f:
                 json.dump(rows, f, indent=2)

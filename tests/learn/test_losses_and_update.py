@@ -111,6 +111,21 @@ def test_bc_loss_falls_when_fitting_one_batch(compiled, batch):
     assert losses_seen[-1] < 0.85 * losses_seen[0]
 
 
+def test_bf16_encoders_fit_one_batch_too(batch):
+    """The bf16 precision (GPU-oriented) still learns: the BC loss falls on a fixed batch as in float32, and the
+    parameters and Adam's state stay float32."""
+    config = agent.AgentConfig(preset="cpu", loss=LossConfig(algo="bc"), precision="bf16")
+    update = jax.jit(lambda s, b, k, h: agent.update(config, s, b, k, h))
+    state = agent.init(jax.random.PRNGKey(0), config, NUM_POINTS)
+    losses_seen = []
+    for i in range(80):
+        state, metrics = update(state, batch, jax.random.PRNGKey(i), HYPER)
+        losses_seen.append(float(metrics["bc"]))
+    assert losses_seen[-1] < 0.85 * losses_seen[0]
+    leaves = jax.tree.leaves((state.actor_params, state.actor_opt))
+    assert {x.dtype for x in leaves if jnp.issubdtype(x.dtype, jnp.floating)} == {jnp.dtype(jnp.float32)}
+
+
 def test_update_vmaps_over_q_and_matches_separate_runs(compiled, batch):
     config, update = compiled["tac"]
     state = agent.init(jax.random.PRNGKey(0), config, NUM_POINTS)

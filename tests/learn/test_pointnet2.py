@@ -1,8 +1,11 @@
-"""PointNet++ ops against plain numpy references; masks; encoder shapes."""
+"""PointNet++ ops against plain numpy references; masks; encoder shapes; the SA2 layouts and precisions."""
+
+import dataclasses
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from gatac_jax.learn import pointnet2
 from gatac_jax.learn.pointnet2 import PointNet2, PointNetConfig, SetAbstraction
@@ -174,3 +177,70 @@ def test_ball_moments_are_in_ball_radii_with_or_without_normalise(batch):
         moments.append(model.apply(params, xyz, feats, valid, centres=True)[1].moments)
     np.testing.assert_allclose(moments[1], moments[0], atol=1e-5)
     assert float(jnp.max(jnp.abs(moments[0][..., :3]))) <= 1.0 + 1e-5  # offsets within one radius
+
+
+# SA2 draws 16 samples from SA1's 8 centres: its balls repeat rows, the case the pair layout is for.
+REPEATING = PointNetConfig(SetAbstraction(8, 0.05, 16, (16, 16)), SetAbstraction(4, 0.1, 16, (16, 24)), (32,), (32,))
+
+
+def _encode_and_grad(config, params, xyz, feats, valid, shared):
+    model = PointNet2(config)
+
+    def loss(p):
+        h, centres = model.apply(p, xyz, feats, valid, shared=shared, centres=True)
+        return jnp.sum(h * jnp.arange(h.shape[-1])) + jnp.sum(centres.context), (h, centres.context)
+
+    (_, outputs), grads = jax.value_and_grad(loss, has_aux=True)(params)
+    return outputs, grads
+
+
+@pytest.mark.parametrize("point_norm, normalise", [(True, False), (False, True)])
+def test_sa2_pair_layout_is_the_ball_layout(batch, point_norm, normalise):
+    """Pooling SA2's MLP over (centre, SA1 centre) pairs, with the first layer split into two terms, is the same
+    function as GA-DDPG's gathered balls, and has the same gradient, with or without LayerNorm and biases."""
+    balls = dataclasses.replace(REPEATING, point_norm=point_norm, normalise=normalise, sa2_layout="balls")
+    pairs = dataclasses.replace(balls, sa2_layout="pairs")
+    assert dataclasses.replace(balls, sa2_layout=None).sa2_uses_pairs and not balls.sa2_uses_pairs
+    xyz, valid = batch["points"][:4], batch["valid"][:4]
+    valid = valid.at[3].set(False)  # an empty cloud: every ball empty
+    feats = jnp.zeros(xyz.shape[:-1] + (0,))
+    shared = jax.random.normal(jax.random.PRNGKey(2), (4, 6))
+    params = PointNet2(balls).init(jax.random.PRNGKey(0), xyz, feats, valid, shared=shared)
+    (h_b, ctx_b), g_b = _encode_and_grad(balls, params, xyz, feats, valid, shared)
+    (h_p, ctx_p), g_p = _encode_and_grad(pairs, params, xyz, feats, valid, shared)
+    assert float(jnp.abs(h_b).max()) > 0.1
+    np.testing.assert_allclose(h_p, h_b, rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(ctx_p, ctx_b, rtol=1e-5, atol=1e-5)
+    flat_b, flat_p = jax.tree.leaves(g_b), jax.tree.leaves(g_p)
+    assert len(flat_b) == len(flat_p)
+    for a, b in zip(flat_b, flat_p):
+        np.testing.assert_allclose(b, a, rtol=1e-4, atol=1e-5)
+
+
+def test_ball_members_mark_the_points_a_ball_holds():
+    balls = jnp.array([[[2, 0, 2, 2], [1, 1, 1, 1]]])  # (1, 2, 4): a ball with repeats, an empty one
+    ok = jnp.array([[[True] * 4, [False] * 4]])
+    np.testing.assert_array_equal(pointnet2.ball_members(balls, ok, 3), [[[True, False, True], [False] * 3]])
+
+
+def test_presets_choose_pairs_only_where_balls_repeat():
+    assert pointnet2.PRESETS["paper"].sa2_uses_pairs  # 128 samples over 32 centres
+    assert not pointnet2.PRESETS["cpu"].sa2_uses_pairs  # 16 samples over 16 centres: no repeat to save
+
+
+def test_bf16_encoder_keeps_float32_parameters_and_outputs_near_float32(batch):
+    fp32 = dataclasses.replace(REPEATING, normalise=True)
+    bf16 = dataclasses.replace(fp32, precision="bf16")
+    xyz, valid = batch["points"][:4], batch["valid"][:4]
+    feats = jnp.zeros(xyz.shape[:-1] + (0,))
+    params = PointNet2(bf16).init(jax.random.PRNGKey(0), xyz, feats, valid)
+    assert {leaf.dtype for leaf in jax.tree.leaves(params)} == {jnp.dtype(jnp.float32)}
+    (h16, _), g16 = _encode_and_grad(bf16, params, xyz, feats, valid, None)
+    (h32, _), g32 = _encode_and_grad(fp32, params, xyz, feats, valid, None)
+    assert h16.dtype == jnp.float32 and {g.dtype for g in jax.tree.leaves(g16)} == {jnp.dtype(jnp.float32)}
+    # bfloat16 keeps 8 bits of mantissa: the encodings agree to a few per cent of their spread, not bitwise.
+    spread = float(jnp.std(h32))
+    assert 0 < float(jnp.abs(h16 - h32).max()) < 0.05 * spread * 10
+    assert float(jnp.sqrt(jnp.mean((h16 - h32) ** 2))) < 0.05 * spread
+    with pytest.raises(ValueError, match="precision"):
+        dataclasses.replace(fp32, precision="fp8")

@@ -45,6 +45,8 @@ class AgentConfig:
     hard_update_interval: int = 3000
     critic_grad_clip: float = 0.5
     normalise: bool = False  # scale-free encoder inputs (`PointNetConfig.normalise`)
+    precision: str = "fp32"  # the encoders' compute precision (`PointNetConfig.precision`)
+    sa2_layout: str | None = None  # how SA2's MLP meets its balls, the same function either way (`PointNetConfig`)
     augment: str = "none"  # mirror augmentation of every batch (`augment.MODES`)
     goal_conditioned: bool = False  # the actor's mean reads its predicted goal (`Actor.goal_conditioned`)
     dense_context: bool = False  # the dense head reads SA2's features at its centre (`Actor.dense_context`)
@@ -75,7 +77,8 @@ class AgentConfig:
 
     @property
     def encoder(self) -> pointnet2.PointNetConfig:
-        return dataclasses.replace(PRESETS[self.preset], normalise=self.normalise)
+        return dataclasses.replace(PRESETS[self.preset], normalise=self.normalise, precision=self.precision,
+                                   sa2_layout=self.sa2_layout)
 
     @property
     def actor(self) -> Actor:

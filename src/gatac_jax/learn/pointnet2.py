@@ -45,10 +45,35 @@ class PointNetConfig:
     # and divided by CLOUD_SCALE, and the centroid (divided likewise) appended to the pooled feature. Without it
     # the relative xyz that carry local shape enter SA1 at +-0.02, an order below the absolute xyz beside them.
     normalise: bool = False
+    # How SA2's point-wise MLP meets its balls; both give the same function (`sa2_uses_pairs`). SA2's points are
+    # SA1's M1 centres, so a ball of K2 > M1 samples (the paper preset's 128 over 32 centres) repeats rows, which
+    # max-pooling ignores. "pairs" runs the MLP once on every (SA2 centre, SA1 centre) pair and pools over the
+    # pairs that the ball holds: M1 / K2 of the rows, and its first layer splits into a term per SA1 centre and
+    # one per SA2 centre, since it is linear in [relative xyz, feature]. "balls" gathers K2 samples per ball, as
+    # GA-DDPG does. None: pairs when M1 < K2.
+    sa2_layout: str | None = None
+    # The point-wise and group-all MLPs' matrix products and activations (`PRECISIONS`): "fp32", or "bf16" for
+    # bfloat16 (parameters, LayerNorm statistics, the pooled features and everything after them stay float32).
+    precision: str = "fp32"
+
+    def __post_init__(self):
+        if self.sa2_layout not in (None, "pairs", "balls"):
+            raise ValueError(f"sa2_layout must be None, pairs or balls; got {self.sa2_layout!r}")
+        if self.precision not in PRECISIONS:
+            raise ValueError(f"precision must be one of {', '.join(PRECISIONS)}; got {self.precision!r}")
 
     @property
     def feature_size(self) -> int:
         return self.fc_widths[-1]
+
+    @property
+    def sa2_uses_pairs(self) -> bool:
+        if self.sa2_layout is None:
+            return self.sa1.num_centres < self.sa2.num_samples
+        return self.sa2_layout == "pairs"
+
+
+PRECISIONS = {"fp32": jnp.float32, "bf16": jnp.bfloat16}  # name -> compute dtype of the encoder's MLPs
 
 
 PRESETS = {
@@ -140,6 +165,13 @@ def ball_query(xyz: jax.Array, valid: jax.Array, centres: jax.Array, radius: flo
     return jax.lax.stop_gradient(idx), jnp.broadcast_to(count > 0, idx.shape)
 
 
+def ball_members(balls: jax.Array, ok: jax.Array, num_points: int) -> jax.Array:
+    """Which of `num_points` points each ball holds: balls (B, M, K) point indices with ok (B, M, K) -> (B, M, P)
+    bool. Max-pooling over a ball's members equals max-pooling over its K samples, repeats and all."""
+    hit = (balls[..., None] == jnp.arange(num_points)) & ok[..., None]  # (B, M, K, P)
+    return jnp.any(hit, axis=2)
+
+
 def masked_max(h: jax.Array, mask: jax.Array, axis: int) -> jax.Array:
     """Max over `axis` of h where mask (h.shape without the channel axis); 0 where nothing is valid."""
     m = mask[..., None]
@@ -148,15 +180,35 @@ def masked_max(h: jax.Array, mask: jax.Array, axis: int) -> jax.Array:
 
 
 class SharedMLP(nn.Module):
-    """Point-wise Dense -> LayerNorm -> ReLU layers on the last axis (Dense with bias -> ReLU without `norm`)."""
+    """Point-wise Dense -> LayerNorm -> ReLU layers on the last axis (Dense with bias -> ReLU without `norm`),
+    computed in `dtype`; the output is in `dtype` too.
+
+    Called as `mlp(x)` on rows x (..., C), or as `mlp(points=p, centres=c, scale=s)` on every pair of a point
+    p (B, P, 3 + F) [xyz, feature] and a centre c (B, M, 3): the rows [(p_xyz - c) * s, p_feature] (B, M, P, 3 + F)
+    without building them, since the first layer is linear in its input (its kernel K gives p K - [c s, 0] K).
+    """
 
     widths: tuple[int, ...]
     norm: bool = True
+    dtype: jnp.dtype = jnp.float32
 
     @nn.compact
-    def __call__(self, x):
-        for w in self.widths:
-            x = nn.relu(nn.LayerNorm()(nn.Dense(w, use_bias=False)(x)) if self.norm else nn.Dense(w)(x))
+    def __call__(self, x=None, *, points=None, centres=None, scale=1.0):
+        layers = [(nn.Dense(w, use_bias=not self.norm, dtype=self.dtype),
+                   nn.LayerNorm(dtype=self.dtype) if self.norm else None) for w in self.widths]
+        (first, _) = layers[0]
+        if x is None:
+            scaled = jnp.concatenate([points[..., :3] * scale, points[..., 3:]], axis=-1)
+            per_point = first(scaled)  # (B, P, W), with the bias when there is one
+            kernel = first.variables["params"]["kernel"][:3].astype(self.dtype)
+            per_centre = (centres * scale).astype(self.dtype) @ kernel  # (B, M, W)
+            x = per_point[:, None, :, :] - per_centre[:, :, None, :]
+        else:
+            x = first(x)
+        for i, (dense, norm) in enumerate(layers):
+            if i:
+                x = dense(x)
+            x = nn.relu(norm(x) if norm is not None else x)
         return x
 
 
@@ -278,17 +330,28 @@ class PointNet2(nn.Module):
             rel = (_take(points, balls) - centre_xyz[:, :, None, :]) * rel_scale  # (B, M, K, 3)
             return centre_xyz, jnp.concatenate([rel, _take(point_feats, balls)], axis=-1)
 
+        dtype = PRECISIONS[cfg.precision]
+
+        def pooled(h, mask, axis):  # back to float32 once the grouped rows are reduced
+            return masked_max(h, mask, axis).astype(jnp.float32)
+
         c1, g1 = grouped(pos, feats, g.centres1, g.balls1, rel_scale1)
         if shared is not None:
             g1 = jnp.concatenate([g1, jnp.broadcast_to(shared[:, None, None, :], g1.shape[:3] + shared.shape[-1:])],
                                  axis=-1)
-        f1 = masked_max(SharedMLP(cfg.sa1.widths, cfg.point_norm, name="sa1")(g1), g.ok1, axis=2)  # (B, M1, C1)
+        f1 = pooled(SharedMLP(cfg.sa1.widths, cfg.point_norm, dtype, name="sa1")(g1), g.ok1, axis=2)  # (B, M1, C1)
         v1 = _take(valid, g.centres1)
-        c2, g2 = grouped(c1, f1, g.centres2, g.balls2, rel_scale2)
-        f2 = masked_max(SharedMLP(cfg.sa2.widths, cfg.point_norm, name="sa2")(g2), g.ok2, axis=2)  # (B, M2, C2)
+        sa2 = SharedMLP(cfg.sa2.widths, cfg.point_norm, dtype, name="sa2")
+        if cfg.sa2_uses_pairs:
+            c2 = _take(c1, g.centres2)
+            h2 = sa2(points=jnp.concatenate([c1, f1], axis=-1), centres=c2, scale=rel_scale2)  # (B, M2, M1, C2)
+            f2 = pooled(h2, ball_members(g.balls2, g.ok2, c1.shape[1]), axis=2)  # (B, M2, C2)
+        else:
+            c2, g2 = grouped(c1, f1, g.centres2, g.balls2, rel_scale2)
+            f2 = pooled(sa2(g2), g.ok2, axis=2)  # (B, M2, C2)
         v2 = _take(v1, g.centres2)
-        g3 = SharedMLP(cfg.global_widths, name="sa3")(jnp.concatenate([c2, f2], axis=-1))
-        h = masked_max(g3, v2, axis=1)  # (B, C3)
+        g3 = SharedMLP(cfg.global_widths, dtype=dtype, name="sa3")(jnp.concatenate([c2, f2], axis=-1))
+        h = pooled(g3, v2, axis=1)  # (B, C3)
         if cfg.normalise:  # where the cloud is, which the centred coordinates no longer say
             h = jnp.concatenate([h, centroid / CLOUD_SCALE], axis=-1)
         for i, w in enumerate(cfg.fc_widths):

@@ -23,7 +23,7 @@ from gatac_jax.learn.agent import LR_SCHEDULES, AgentConfig
 from gatac_jax.learn.augment import MODES as AUGMENT_MODES
 from gatac_jax.learn.losses import ALGOS, Hyper, LossConfig
 from gatac_jax.learn.networks import log_std_upper
-from gatac_jax.learn.pointnet2 import PRESETS
+from gatac_jax.learn.pointnet2 import PRECISIONS, PRESETS
 from gatac_jax.learn.replay import LAYOUTS as REPLAY_LAYOUTS
 from gatac_jax.sim.camera import parse_camera
 
@@ -84,7 +84,8 @@ FIELDS_ADDED_LATER: dict[str, Any] = {"trigger_z": [0.06, 0.11], "normalise": Fa
                                        "dense_context": False, "dense_moments": False, "max_std": None,
                                        "tau": 1e-4, "hard_update_interval": 3000,
                                        "entropy_in_target": True, "critic_init_scale": None,
-                                       "lr_schedule": "ga-ddpg", "schedule_seed": None, "replay_layout": "copy"}
+                                       "lr_schedule": "ga-ddpg", "schedule_seed": None, "replay_layout": "copy",
+                                       "precision": "fp32"}
 
 
 def option(default: Any, help: str, **cli: Any) -> Any:
@@ -194,6 +195,11 @@ class TrainConfig:
                                              "(none: --seed)")
     preset: str = option("cpu", "cpu (small encoder, sized for 2 cores) or paper (GA-DDPG's sizes, for a GPU); "
                                 "sets the defaults shown here", choices=tuple(PRESET_DEFAULTS), default_text="cpu")
+    # bf16 halves the encoder's memory traffic and runs its matrix products on a GPU's bf16 tensor cores; the
+    # parameters, Adam's state, the losses and everything after the pooling stay float32 (docs/benchmarks.md).
+    precision: str = option("fp32", "compute precision of the PointNet++ encoders' MLPs: fp32, or bf16 (bfloat16 "
+                                    "products and activations, float32 parameters and optimiser state)",
+                            choices=tuple(PRECISIONS))
     objects: str = option("train", "train (procedural shapes), ycb, a mesh file / folder (needs --scale), or a "
                                    "comma-separated list of these (train,meshes/: both in one batch)")
     scale: float | None = option(None, "mesh units -> metres, for mesh paths (of --objects and --eval-objects)")
@@ -275,6 +281,7 @@ class TrainConfig:
             need(all(math.isfinite(v) for v in floats), f"{field.name.replace('_', '-')} must be finite, got {value}")
         need(self.algo in ALGOS, f"algo must be one of {', '.join(ALGOS)}; got {self.algo!r}")
         need(self.preset in PRESETS, f"preset must be one of {sorted(PRESETS)}; got {self.preset!r}")
+        need(self.precision in PRECISIONS, f"precision must be one of {', '.join(PRECISIONS)}; got {self.precision!r}")
         need(self.q > 0, f"q must be > 0, got {self.q}")
         need(self.alpha >= 0, f"alpha must be >= 0, got {self.alpha}")
         log_std_upper(self.max_std)  # raises ValueError for a bound outside TAC's range
@@ -367,7 +374,7 @@ class TrainConfig:
                                                                dense_radius=self.dense_radius,
                                                                dense_weight=self.dense_weight,
                                                                entropy_in_target=self.entropy_in_target),
-                           normalise=self.normalise,
+                           normalise=self.normalise, precision=self.precision,
                            augment=self.augment, goal_conditioned=self.goal_conditioned,
                            dense_context=self.dense_context, dense_moments=self.dense_moments,
                            max_std=self.max_std, hard_update_interval=self.hard_update_interval,
