@@ -199,15 +199,15 @@ def bench_faults(episodes: int, batch: int, camera_name: str = "none", objects_n
 
 def bench_update(preset: str, batch: int, algo: str, steps: int, num_points: int = 1024,
                  store_groups: bool | None = None, precision: str = "fp32", sa2_layout: str | None = None,
-                 profile: Path | None = None) -> dict:
+                 point_norm: bool | None = None, profile: Path | None = None) -> dict:
     """Times `steps` compiled updates at batch size `batch` on synthetic rows; returns one JSON row.
 
     Each update samples its batch from two replay buffers of 2 x batch distinct rows, as training does: with one
     fixed batch XLA hoists whatever depends on the points alone (the grouping, the gathers) out of the loop, and
     an earlier version of this benchmark timed updates ~3x faster than training ran them. `store_groups`
     (default: the preset's training default) stores the clouds' grouping with the rows, as
-    `TrainConfig.store_groups` does; otherwise every update computes it. `precision` and `sa2_layout` are the
-    encoder's (`PointNetConfig`). `profile`: a `jax.profiler` trace of one more timed call goes to that folder."""
+    `TrainConfig.store_groups` does; otherwise every update computes it. `precision`, `sa2_layout` and `point_norm`
+    (None: the preset's) are the encoder's (`PointNetConfig`). `profile`: a `jax.profiler` trace of one more timed call goes to that folder."""
     from gatac_jax.learn import agent, replay
     from gatac_jax.learn.losses import Hyper, LossConfig
     from gatac_jax.learn.pointnet2 import PRESETS
@@ -215,7 +215,8 @@ def bench_update(preset: str, batch: int, algo: str, steps: int, num_points: int
 
     if store_groups is None:
         store_groups = with_preset(preset).store_groups
-    config = agent.AgentConfig(preset=preset, loss=LossConfig(algo=algo), precision=precision, sa2_layout=sa2_layout)
+    config = agent.AgentConfig(preset=preset, loss=LossConfig(algo=algo), precision=precision, sa2_layout=sa2_layout,
+                               point_norm=point_norm)
     key = jax.random.PRNGKey(0)
     state = agent.init(key, config, num_points)
     n = 2 * batch  # rows per buffer
@@ -264,6 +265,7 @@ def bench_update(preset: str, batch: int, algo: str, steps: int, num_points: int
     return {
         "bench": "update", "preset": preset, "algo": algo, "batch": batch, "num_points": num_points,
         "steps": steps, "store_groups": store_groups, "precision": precision,
+        "point_norm": config.encoder.point_norm,
         "sa2_pairs": config.encoder.sa2_uses_pairs, "compile_s": round(compile_s, 2),
         "seconds_per_update": round(elapsed / steps, 5), "updates_per_s": round(steps / elapsed, 2),
         "gflops_per_update": round(float(flops.get("flops", 0)) / 1e9, 3),
@@ -299,6 +301,8 @@ def main(argv: list[str] | None = None) -> int:
     up.add_argument("--sa2-layout", choices=("auto", "pairs", "balls"), default="auto",
                     help="how SA2's MLP meets its balls, the same function either way (`PointNetConfig.sa2_layout`; "
                          "default auto: pairs when SA1 has fewer centres than SA2 has samples)")
+    up.add_argument("--point-norm", action=argparse.BooleanOptionalAction, default=None,
+                    help="LayerNorm in the encoders' point-wise MLPs (default: the preset's: cpu no, paper yes)")
     up.add_argument("--profile", type=Path, metavar="DIR",
                     help="write a jax.profiler trace of one more timed call per row to DIR/<precision>-<batch>")
     up.add_argument("--json", type=output_file, metavar="FILE", help="also write the rows as a JSON list to FILE")
@@ -358,7 +362,8 @@ def main(argv: list[str] | None = None) -> int:
             for batch in args.batch:
                 trace = None if args.profile is None else args.profile / f"{precision}-{batch}"
                 row = bench_update(args.preset, batch, args.algo, args.steps, store_groups=args.store_groups,
-                                   precision=precision, sa2_layout=sa2_layout, profile=trace)
+                                   precision=precision, sa2_layout=sa2_layout, point_norm=args.point_norm,
+                                   profile=trace)
                 rows.append(row)
                 grouping = "stored" if row["store_groups"] else "update"
                 print(f"{row['preset']:>6} {row['algo']:>5} {batch:>6} {grouping:>7} {precision:>9} "

@@ -244,3 +244,14 @@ def test_bf16_encoder_keeps_float32_parameters_and_outputs_near_float32(batch):
     assert float(jnp.sqrt(jnp.mean((h16 - h32) ** 2))) < 0.05 * spread
     with pytest.raises(ValueError, match="precision"):
         dataclasses.replace(fp32, precision="fp8")
+
+
+def test_point_norm_off_leaves_layer_norm_only_in_the_group_all_layer_and_the_head(batch):
+    xyz, valid = batch["points"][:2], batch["valid"][:2]
+    feats = jnp.zeros(xyz.shape[:-1] + (0,))
+    for norm in (True, False):
+        params = PointNet2(dataclasses.replace(REPEATING, point_norm=norm)).init(jax.random.PRNGKey(0), xyz, feats,
+                                                                                 valid)["params"]
+        assert ("LayerNorm_0" in params["sa1"] and "LayerNorm_0" in params["sa2"]) == norm
+        assert "LayerNorm_0" in params["sa3"] and "fc0_norm" in params
+        assert ("bias" in params["sa2"]["Dense_0"]) == (not norm)  # LayerNorm's own bias replaces the Dense's

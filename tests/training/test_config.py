@@ -240,3 +240,17 @@ def test_the_lr_schedule_reaches_the_agent_and_older_runs_keep_ga_ddpgs():
     assert older.lr_schedule == "ga-ddpg"
     with pytest.raises(ValueError, match="lr-schedule"):
         with_preset("cpu", lr_schedule="linear")
+
+
+def test_precision_and_point_norm_reach_the_encoder_and_older_runs_keep_their_presets():
+    assert (with_preset("cpu").point_norm, with_preset("paper").point_norm) == (False, True)
+    mine = with_preset("paper", precision="bf16", point_norm=False)
+    encoder = mine.agent_config().encoder
+    assert (encoder.precision, encoder.point_norm, encoder.sa2_uses_pairs) == ("bf16", False, True)
+    assert mine.agent_config().actor.encoder == mine.agent_config().critic.encoder == encoder
+    for preset, norm in (("cpu", False), ("paper", True)):
+        older = TrainConfig.from_dict({k: v for k, v in with_preset(preset).to_dict().items()
+                                       if k not in ("precision", "point_norm")})
+        assert (older.precision, older.point_norm) == ("fp32", norm)
+    with pytest.raises(ValueError, match="precision"):
+        with_preset("cpu", precision="fp16")

@@ -46,6 +46,7 @@ class AgentConfig:
     critic_grad_clip: float = 0.5
     normalise: bool = False  # scale-free encoder inputs (`PointNetConfig.normalise`)
     precision: str = "fp32"  # the encoders' compute precision (`PointNetConfig.precision`)
+    point_norm: bool | None = None  # LayerNorm in the point-wise MLPs (`PointNetConfig.point_norm`; None: the preset's)
     sa2_layout: str | None = None  # how SA2's MLP meets its balls, the same function either way (`PointNetConfig`)
     augment: str = "none"  # mirror augmentation of every batch (`augment.MODES`)
     goal_conditioned: bool = False  # the actor's mean reads its predicted goal (`Actor.goal_conditioned`)
@@ -77,8 +78,10 @@ class AgentConfig:
 
     @property
     def encoder(self) -> pointnet2.PointNetConfig:
-        return dataclasses.replace(PRESETS[self.preset], normalise=self.normalise, precision=self.precision,
-                                   sa2_layout=self.sa2_layout)
+        preset = PRESETS[self.preset]
+        point_norm = preset.point_norm if self.point_norm is None else self.point_norm
+        return dataclasses.replace(preset, normalise=self.normalise, precision=self.precision,
+                                   sa2_layout=self.sa2_layout, point_norm=point_norm)
 
     @property
     def actor(self) -> Actor:

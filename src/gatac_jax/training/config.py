@@ -65,7 +65,8 @@ PRESET_DEFAULTS: dict[str, dict[str, Any]] = {
     # GA-DDPG's scale: its encoder, 112x112 camera, batch 256, 500k-transition buffers, 80k updates.
     # A GPU groups a batch in well under a millisecond, so its 2 x 500k rows do not store the grouping (+37 KB each).
     "paper": {"num_envs": 256, "batch_size": 256, "camera": "112x112", "replay_capacity": 500_000,
-              "updates": 80_000, "store_groups": False, "lr_schedule": "ga-ddpg", **GA_DDPG},
+              "updates": 80_000, "store_groups": False, "lr_schedule": "ga-ddpg",
+              "point_norm": PRESETS["paper"].point_norm, **GA_DDPG},
 }
 
 # The fields that are traced (`losses.Hyper`, every one a TrainConfig field of the same name).
@@ -200,6 +201,11 @@ class TrainConfig:
     precision: str = option("fp32", "compute precision of the PointNet++ encoders' MLPs: fp32, or bf16 (bfloat16 "
                                     "products and activations, float32 parameters and optimiser state)",
                             choices=tuple(PRECISIONS))
+    # The encoder presets say whether their point-wise MLPs have LayerNorm (`PointNetConfig.point_norm`: the cpu
+    # preset not, GA-DDPG's network yes, in place of its BatchNorm); off, the paper update runs ~1.5x faster on an
+    # H100 in bf16 (docs/benchmarks.md).
+    point_norm: bool = option(PRESETS["cpu"].point_norm, "LayerNorm in the encoders' point-wise MLPs (SA1, SA2); "
+                                                         "the paper preset's default is on")
     objects: str = option("train", "train (procedural shapes), ycb, a mesh file / folder (needs --scale), or a "
                                    "comma-separated list of these (train,meshes/: both in one batch)")
     scale: float | None = option(None, "mesh units -> metres, for mesh paths (of --objects and --eval-objects)")
@@ -374,7 +380,7 @@ class TrainConfig:
                                                                dense_radius=self.dense_radius,
                                                                dense_weight=self.dense_weight,
                                                                entropy_in_target=self.entropy_in_target),
-                           normalise=self.normalise, precision=self.precision,
+                           normalise=self.normalise, precision=self.precision, point_norm=self.point_norm,
                            augment=self.augment, goal_conditioned=self.goal_conditioned,
                            dense_context=self.dense_context, dense_moments=self.dense_moments,
                            max_std=self.max_std, hard_update_interval=self.hard_update_interval,
@@ -406,6 +412,8 @@ class TrainConfig:
             data = dict(data, expert_init_max=None if data.get("algo") == "bc" else data.get("expert_init_max"))
             if data["expert_init_max"] == 15:
                 data["expert_init_max"] = None
+        if "point_norm" not in data:  # older runs had their encoder preset's
+            data = dict(data, point_norm=PRESETS[data.get("preset", "cpu")].point_norm)
         data = {**FIELDS_ADDED_LATER, **data}
         return cls(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in data.items()})
 
