@@ -101,13 +101,18 @@ def test_updates_change_parameters_and_stay_finite(compiled, batch, algo):
         assert "td" in metrics
 
 
-def test_bc_loss_falls_when_fitting_one_batch(compiled, batch):
-    config, update = compiled["bc"]
+def fit_one_batch(config, update, batch, steps=80):
+    """`steps` updates on one fixed batch from a fresh state: (final state, the BC loss of each update)."""
     state = agent.init(jax.random.PRNGKey(0), config, NUM_POINTS)
     losses_seen = []
-    for i in range(80):
+    for i in range(steps):
         state, metrics = update(state, batch, jax.random.PRNGKey(i), HYPER)
         losses_seen.append(float(metrics["bc"]))
+    return state, losses_seen
+
+
+def test_bc_loss_falls_when_fitting_one_batch(compiled, batch):
+    _, losses_seen = fit_one_batch(*compiled["bc"], batch)
     assert losses_seen[-1] < 0.85 * losses_seen[0]
 
 
@@ -115,12 +120,7 @@ def test_bf16_encoders_fit_one_batch_too(batch):
     """The bf16 precision (GPU-oriented) still learns: the BC loss falls on a fixed batch as in float32, and the
     parameters and Adam's state stay float32."""
     config = agent.AgentConfig(preset="cpu", loss=LossConfig(algo="bc"), precision="bf16")
-    update = jax.jit(lambda s, b, k, h: agent.update(config, s, b, k, h))
-    state = agent.init(jax.random.PRNGKey(0), config, NUM_POINTS)
-    losses_seen = []
-    for i in range(80):
-        state, metrics = update(state, batch, jax.random.PRNGKey(i), HYPER)
-        losses_seen.append(float(metrics["bc"]))
+    state, losses_seen = fit_one_batch(config, jax.jit(lambda s, b, k, h: agent.update(config, s, b, k, h)), batch)
     assert losses_seen[-1] < 0.85 * losses_seen[0]
     leaves = jax.tree.leaves((state.actor_params, state.actor_opt))
     assert {x.dtype for x in leaves if jnp.issubdtype(x.dtype, jnp.floating)} == {jnp.dtype(jnp.float32)}

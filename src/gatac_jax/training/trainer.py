@@ -184,6 +184,40 @@ def population_iteration(trainer: "Trainer", carries: Carry, hypers: Hyper,
     return jax.vmap(one)(carries, hypers)
 
 
+def training_episodes(trainer: "Trainer", actor_params: Any, hyper: Hyper, keys: jax.Array, object_ids: jax.Array,
+                      expert_iteration: jax.Array) -> tuple[dict, jax.Array, dict]:
+    """An iteration's episodes, one per env (`episodes.training_episodes` with the run's settings): keys
+    (num_envs, 2), object_ids (num_envs,), expert_iteration () bool. Returns (rows, row mask, stats)."""
+    cfg = trainer.config
+    act = make_act(cfg, actor_params, deterministic=False, explore_noise=hyper.explore_noise)
+    predict_goal = make_goal(cfg, actor_params)
+    return episodes.training_episodes(
+        trainer.env, trainer.expert, act, keys, object_ids, expert_iteration,
+        expert_init_max=cfg.expert_init_steps, dagger_steps=cfg.dagger_steps,
+        dagger_prob=hyper.dagger_prob, label_expert_init=cfg.label_expert_init,
+        replan_candidates=cfg.replan_candidates, predict_goal=predict_goal,
+        nearest_policy_goals=cfg.policy_goals == "nearest")
+
+
+def learn_iteration(trainer: "Trainer", train_state: agent.TrainState, expert_buffer: Any, online_buffer: Any,
+                    hyper: Hyper, key: jax.Array) -> tuple[agent.TrainState, dict[str, jax.Array]]:
+    """An iteration's `updates_per_iteration` updates, each on a batch sampled half from each buffer, in one scan.
+    Returns (train state, each metric's mean over the updates)."""
+    cfg = trainer.config
+
+    def one(train_state, key):
+        k_sample, k_update = jax.random.split(key)
+        # Data-parallel over the devices: each computes its rows' gradients, XLA sums them.
+        batch = shard_batch(replay.sample_mixture(expert_buffer, online_buffer, k_sample, cfg.batch_size),
+                            cfg.batch_size)
+        if trainer.agent_config.loss.needs_goal_sets:
+            batch = losses.with_goal_sets(batch, trainer.grasp_points, trainer.grasp_valid)
+        return agent.update(trainer.agent_config, train_state, batch, k_update, hyper)
+
+    train_state, metrics = jax.lax.scan(one, train_state, jax.random.split(key, cfg.updates_per_iteration))
+    return train_state, jax.tree.map(jnp.mean, metrics)
+
+
 def member_iteration(trainer: "Trainer", carry: Carry, hyper: Hyper, warmup: jax.Array,
                      expert_iteration: jax.Array) -> tuple[Carry, dict[str, jax.Array]]:
     """The iteration of one run whose kind is given: `warmup` and `expert_iteration` () bool, shared by a
@@ -191,15 +225,8 @@ def member_iteration(trainer: "Trainer", carry: Carry, hyper: Hyper, warmup: jax
     cfg = trainer.config
     key, k_objects, k_episodes, k_updates = jax.random.split(carry.key, 4)
     object_ids = jax.random.randint(k_objects, (cfg.num_envs,), 0, trainer.env.num_objects)
-    act = make_act(cfg, carry.agent.actor_params, deterministic=False, explore_noise=hyper.explore_noise)
-
-    predict_goal = make_goal(cfg, carry.agent.actor_params)
-    rows, mask, stats = episodes.training_episodes(
-        trainer.env, trainer.expert, act, jax.random.split(k_episodes, cfg.num_envs), object_ids, expert_iteration,
-        expert_init_max=cfg.expert_init_steps, dagger_steps=cfg.dagger_steps,
-        dagger_prob=hyper.dagger_prob, label_expert_init=cfg.label_expert_init,
-        replan_candidates=cfg.replan_candidates, predict_goal=predict_goal,
-        nearest_policy_goals=cfg.policy_goals == "nearest")
+    rows, mask, stats = training_episodes(trainer, carry.agent.actor_params, hyper,
+                                          jax.random.split(k_episodes, cfg.num_envs), object_ids, expert_iteration)
     if cfg.algo == "bc":  # GA-DDPG's BC keeps only successful expert episodes
         mask = mask & (~expert_iteration | rows["success"])
     # A row with a non-finite number would turn every parameter into NaN at its first update; the env already
@@ -216,18 +243,7 @@ def member_iteration(trainer: "Trainer", carry: Carry, hyper: Hyper, warmup: jax
         lambda: (carry.expert_buffer, replay.add(carry.online_buffer, rows, mask, cfg.num_envs)))
 
     def learn(train_state):
-        def one(train_state, key):
-            k_sample, k_update = jax.random.split(key)
-            # Data-parallel over the devices: each computes its rows' gradients, XLA sums them.
-            batch = shard_batch(replay.sample_mixture(expert_buffer, online_buffer, k_sample, cfg.batch_size),
-                                cfg.batch_size)
-            if trainer.agent_config.loss.needs_goal_sets:
-                batch = losses.with_goal_sets(batch, trainer.grasp_points, trainer.grasp_valid)
-            return agent.update(trainer.agent_config, train_state, batch, k_update, hyper)
-
-        train_state, metrics = jax.lax.scan(one, train_state,
-                                            jax.random.split(k_updates, cfg.updates_per_iteration))
-        return train_state, jax.tree.map(jnp.mean, metrics)
+        return learn_iteration(trainer, train_state, expert_buffer, online_buffer, hyper, k_updates)
 
     update_shapes = jax.eval_shape(learn, carry.agent)[1]
     train_state, update_metrics = jax.lax.cond(
