@@ -16,8 +16,10 @@ $(STAMP): pyproject.toml
 train: $(STAMP)
 	$(VENV)/bin/python -m gatac_jax.train
 
+# Two worker processes, each taking whole test files (so that a module's compiled programs stay shared by its
+# tests): one process alone kept 1.2 of CI's 2 cores busy, most of the time compiling on one thread.
 test: $(STAMP)
-	$(VENV)/bin/python -m pytest
+	$(VENV)/bin/python -m pytest -n 2 --dist loadfile
 
 bench: $(STAMP)
 	$(VENV)/bin/python -m gatac_jax.bench env --batch 16,64,256
