@@ -17,7 +17,8 @@ train: $(STAMP)
 	$(VENV)/bin/python -m gatac_jax.train
 
 # Two worker processes, each taking whole test files (so that a module's compiled programs stay shared by its
-# tests): one process alone kept 1.2 of CI's 2 cores busy, most of the time compiling on one thread.
+# tests). One process kept 1.2 of CI's 2 cores busy (73 min on a fresh clone); two kept 1.7 (50 min,
+# docs/benchmarks.md, "Test suite").
 test: $(STAMP)
 	$(VENV)/bin/python -m pytest -n 2 --dist loadfile
 
