@@ -59,7 +59,7 @@ import functools
 import time
 
 from gatac_jax.jax_setup import enable_compilation_cache
-from gatac_jax.learn.losses import ALGOS
+from gatac_jax.learn.losses import ALGOS, delayed_metric_means
 
 CHUNK = 250  # updates per compiled scan
 
@@ -757,7 +757,7 @@ def study_trainer(args) -> None:
             return agent.update(agent_config, state, batch, k_update, hyper)
 
         state, metrics = jax.lax.scan(one, state, jax.random.split(key, CHUNK))
-        return state, jax.tree.map(jnp.mean, metrics)
+        return state, delayed_metric_means(metrics)
 
     t0 = time.perf_counter()
     for i in range(args.updates // CHUNK):

@@ -199,7 +199,7 @@ def bench_faults(episodes: int, batch: int, camera_name: str = "none", objects_n
 
 def bench_update(preset: str, batch: int, algo: str, steps: int, num_points: int = 1024,
                  store_groups: bool | None = None, precision: str = "fp32", sa2_layout: str | None = None,
-                 point_norm: bool | None = None, profile: Path | None = None) -> dict:
+                 point_norm: bool | None = None, skip_unapplied_rl: bool = False, profile: Path | None = None) -> dict:
     """Times `steps` compiled updates at batch size `batch` on synthetic rows; returns one JSON row.
 
     Each update samples its batch from two replay buffers of 2 x batch distinct rows, as training does: with one
@@ -207,7 +207,7 @@ def bench_update(preset: str, batch: int, algo: str, steps: int, num_points: int
     an earlier version of this benchmark timed updates ~3x faster than training ran them. `store_groups`
     (default: the preset's training default) stores the clouds' grouping with the rows, as
     `TrainConfig.store_groups` does; otherwise every update computes it. `precision`, `sa2_layout` and `point_norm`
-    (None: the preset's) are the encoder's (`PointNetConfig`). `profile`: a `jax.profiler` trace of one more timed call goes to that folder."""
+    (None: the preset's) are the encoder's (`PointNetConfig`), `skip_unapplied_rl` the loss's (`LossConfig`). `profile`: a `jax.profiler` trace of one more timed call goes to that folder."""
     from gatac_jax.learn import agent, replay
     from gatac_jax.learn.losses import Hyper, LossConfig
     from gatac_jax.learn.pointnet2 import PRESETS
@@ -215,8 +215,8 @@ def bench_update(preset: str, batch: int, algo: str, steps: int, num_points: int
 
     if store_groups is None:
         store_groups = with_preset(preset).store_groups
-    config = agent.AgentConfig(preset=preset, loss=LossConfig(algo=algo), precision=precision, sa2_layout=sa2_layout,
-                               point_norm=point_norm)
+    config = agent.AgentConfig(preset=preset, loss=LossConfig(algo=algo, skip_unapplied_rl=skip_unapplied_rl),
+                               precision=precision, sa2_layout=sa2_layout, point_norm=point_norm)
     key = jax.random.PRNGKey(0)
     state = agent.init(key, config, num_points)
     n = 2 * batch  # rows per buffer
@@ -265,7 +265,7 @@ def bench_update(preset: str, batch: int, algo: str, steps: int, num_points: int
     return {
         "bench": "update", "preset": preset, "algo": algo, "batch": batch, "num_points": num_points,
         "steps": steps, "store_groups": store_groups, "precision": precision,
-        "point_norm": config.encoder.point_norm,
+        "point_norm": config.encoder.point_norm, "skip_unapplied_rl": skip_unapplied_rl,
         "sa2_pairs": config.encoder.sa2_uses_pairs, "compile_s": round(compile_s, 2),
         "seconds_per_update": round(elapsed / steps, 5), "updates_per_s": round(steps / elapsed, 2),
         "gflops_per_update": round(float(flops.get("flops", 0)) / 1e9, 3),
@@ -303,6 +303,9 @@ def main(argv: list[str] | None = None) -> int:
                          "default auto: pairs when SA1 has fewer centres than SA2 has samples)")
     up.add_argument("--point-norm", action=argparse.BooleanOptionalAction, default=None,
                     help="LayerNorm in the encoders' point-wise MLPs (default: the preset's: cpu no, paper yes)")
+    up.add_argument("--skip-unapplied-rl", action="store_true",
+                    help="compute the actor's delayed RL term only on the updates that apply it "
+                         "(`LossConfig.skip_unapplied_rl`; default off)")
     up.add_argument("--profile", type=Path, metavar="DIR",
                     help="write a jax.profiler trace of one more timed call per row to DIR/<precision>-<batch>")
     up.add_argument("--json", type=output_file, metavar="FILE", help="also write the rows as a JSON list to FILE")
@@ -363,7 +366,7 @@ def main(argv: list[str] | None = None) -> int:
                 trace = None if args.profile is None else args.profile / f"{precision}-{batch}"
                 row = bench_update(args.preset, batch, args.algo, args.steps, store_groups=args.store_groups,
                                    precision=precision, sa2_layout=sa2_layout, point_norm=args.point_norm,
-                                   profile=trace)
+                                   skip_unapplied_rl=args.skip_unapplied_rl, profile=trace)
                 rows.append(row)
                 grouping = "stored" if row["store_groups"] else "update"
                 print(f"{row['preset']:>6} {row['algo']:>5} {batch:>6} {grouping:>7} {precision:>9} "

@@ -1,5 +1,7 @@
 """Losses, the update step (all three algorithms), vmap over q, replay."""
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -128,7 +130,8 @@ def test_bf16_encoders_fit_one_batch_too(batch):
 
 def test_update_vmaps_over_q_and_matches_separate_runs(compiled, batch):
     config, update = compiled["tac"]
-    state = agent.init(jax.random.PRNGKey(0), config, NUM_POINTS)
+    # From step 1, so that this update (the second) applies the delayed RL term, through the batched cond.
+    state = dataclasses.replace(agent.init(jax.random.PRNGKey(0), config, NUM_POINTS), step=jnp.int32(1))
     qs = jnp.array([1.0, 2.0])
     members = [Hyper(qs[i], jnp.asarray(0.05), jnp.asarray(0.5)) for i in range(2)]
     hyper = jax.tree.map(lambda *values: jnp.stack([jnp.asarray(v, jnp.float32) for v in values]), *members)
@@ -142,6 +145,35 @@ def test_update_vmaps_over_q_and_matches_separate_runs(compiled, batch):
         for a, b in zip(jax.tree.leaves(single.actor_params), jax.tree.leaves(pop.actor_params)):
             np.testing.assert_allclose(b[i], a, rtol=2e-4, atol=1e-6)
     assert float(pop_metrics["lnq"][0]) != pytest.approx(float(pop_metrics["lnq"][1]))
+
+
+def test_skipping_the_unapplied_rl_term_is_the_same_update_and_its_metrics_average_over_the_applied(compiled,
+                                                                                                      batch):
+    """`LossConfig.skip_unapplied_rl`: the delayed RL term in a `lax.cond`, computed on every second update only.
+    The parameters follow the masked form's to float rounding; `rl` and `lnq` are 0 where it is skipped, and their
+    means run over the updates that applied it."""
+    masked_config, masked_update = compiled["tac"]
+    config = dataclasses.replace(masked_config, loss=LossConfig(algo="tac", skip_unapplied_rl=True))
+    update = jax.jit(lambda s, b, k, h: agent.update(config, s, b, k, h))
+    state = masked = agent.init(jax.random.PRNGKey(0), config, NUM_POINTS)
+    seen = []
+    for i in range(4):
+        state, metrics = update(state, batch, jax.random.PRNGKey(i), HYPER)
+        masked, masked_metrics = masked_update(masked, batch, jax.random.PRNGKey(i), HYPER)
+        seen.append(metrics)
+        for a, b in zip(jax.tree.leaves(state.actor_params), jax.tree.leaves(masked.actor_params)):
+            np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-6)
+        if i % 2:
+            np.testing.assert_allclose(metrics["rl"], masked_metrics["rl"], rtol=1e-4)
+    assert [float(m["rl_applied"]) for m in seen] == [0.0, 1.0, 0.0, 1.0]
+    assert all(float(seen[i]["rl"]) == 0.0 == float(seen[i]["lnq"]) for i in (0, 2))
+    assert all(float(seen[i]["rl"]) != 0.0 != float(seen[i]["lnq"]) for i in (1, 3))
+    stacked = jax.tree.map(lambda *v: jnp.stack(v), *seen)
+    means = losses.delayed_metric_means(stacked)
+    assert "rl_applied" not in means
+    np.testing.assert_allclose(means["rl"], (seen[1]["rl"] + seen[3]["rl"]) / 2, rtol=1e-6)
+    np.testing.assert_allclose(means["lnq"], (seen[1]["lnq"] + seen[3]["lnq"]) / 2, rtol=1e-6)
+    np.testing.assert_allclose(means["bc"], np.mean([m["bc"] for m in seen]), rtol=1e-6)
 
 
 def test_ddpg_target_noise_is_zero_mean():

@@ -62,6 +62,12 @@ class LossConfig:
     target_noise: float = 0.1  # ddpg target smoothing std, as a fraction of each action limit
     target_noise_clip: float = 0.25  # ... clipped at this fraction
     policy_delay: int = 2
+    # Compute the actor's delayed RL term inside a `lax.cond`, only on the updates that apply it, instead of every
+    # update times 0 (the same function: update for update equal to float rounding). Its critic pass, forward and
+    # backward to the action, is one of the update's five encoder passes. Off by default: on the 2-core CPU the cpu
+    # preset's update showed no clear gain (docs/benchmarks.md), and it changes the rounding of the recorded CPU
+    # runs; its GPU gain is not measured yet (`bench update --skip-unapplied-rl`).
+    skip_unapplied_rl: bool = False
     # Goal-aux losses blind to the grasp's half turn about its approach axis (the same grip with the fingers
     # swapped, which the grasp sets hold both of): the lower of the two point-matching distances. A change beyond
     # GA-DDPG, whose regression averages the two when the expert's choice between them is not visible.
@@ -103,6 +109,25 @@ class LossConfig:
     def needs_goal_sets(self) -> bool:
         """Whether the batches must carry the grasps of each row's object (`with_goal_sets`)."""
         return self.goal_set_margin > 0 or self.dense_radius > 0
+
+
+# Actor metrics that `LossConfig.skip_unapplied_rl` computes only on the updates that apply the delayed RL term (0
+# on the others): averaged over those, as its metric `rl_applied` marks them (`delayed_metric_means`).
+DELAYED_METRICS = ("rl", "lnq")
+
+
+def delayed_metric_means(metrics: dict[str, jax.Array]) -> dict[str, jax.Array]:
+    """Each metric's mean over a scan's updates (leading axis); with an `rl_applied` metric (which it drops),
+    `DELAYED_METRICS` over the updates that applied the RL term only (0 if none did)."""
+    metrics = dict(metrics)
+    applied = metrics.pop("rl_applied", None)
+    out = {}
+    for name, value in metrics.items():
+        if applied is not None and name in DELAYED_METRICS:
+            out[name] = jnp.sum(value * applied) / jnp.maximum(jnp.sum(applied), 1.0)
+        else:
+            out[name] = jnp.mean(value)
+    return out
 
 
 def masked_mean(x: jax.Array, mask: jax.Array) -> jax.Array:
@@ -298,7 +323,9 @@ def critic_loss(critic_params, critic_target, actor_params, actor_target, batch,
 
 def actor_loss(actor_params, critic_params, batch, key, hyper: Hyper, apply_rl: jax.Array, config: LossConfig,
                actor_apply, critic_apply):
-    """Returns (loss, metrics). Gradients flow into `actor_params` only; `apply_rl` () gates the delayed RL term."""
+    """Returns (loss, metrics). Gradients flow into `actor_params` only; `apply_rl` () 1 or 0 gates the delayed RL
+    term. With `config.skip_unapplied_rl` the term is computed only where it is 1: the metrics `rl` and `lnq`
+    (tac) are 0 elsewhere, and `rl_applied` says which (`DELAYED_METRICS`)."""
     obs = _obs(batch)
     groups = _groups(batch)
     # Teacher forcing: the action head reads the expert's goal for BC; the RL term (not bc's) needs the mean of the
@@ -328,14 +355,23 @@ def actor_loss(actor_params, critic_params, batch, key, hyper: Hyper, apply_rl: 
         return bc + aux, metrics
 
     rl_mask = ~(batch["expert_episode"] & batch["success"])
-    if config.algo == "ddpg":
-        q1, q2, _ = critic_apply(critic_params, *obs, squash(mean), groups=groups)
-        rl = masked_mean(-jnp.minimum(q1, q2), rl_mask)
-    else:
+
+    def rl_term(out):  # -> (rl, mean LNQ; 0 for ddpg)
+        mean, log_std, _ = out
+        if config.algo == "ddpg":
+            q1, q2, _ = critic_apply(critic_params, *obs, squash(mean), groups=groups)
+            return masked_mean(-jnp.minimum(q1, q2), rl_mask), jnp.zeros(())
         z, action = sample_action(out, key)
         q1, q2, _ = critic_apply(critic_params, *obs, action, groups=groups)
         lnq = tsallis.lnq_per_dimension(z, mean, log_std, hyper.q)
-        rl = masked_mean(hyper.alpha * lnq - jnp.minimum(q1, q2), rl_mask)
-        metrics["lnq"] = jnp.mean(lnq)
+        return masked_mean(hyper.alpha * lnq - jnp.minimum(q1, q2), rl_mask), jnp.mean(lnq)
+
+    if config.skip_unapplied_rl:  # under a population's vmap the predicate is batched: the cond runs both branches
+        rl, lnq = jax.lax.cond(apply_rl > 0, rl_term, lambda out: (jnp.zeros(()), jnp.zeros(())), out)
+        metrics["rl_applied"] = (apply_rl > 0).astype(jnp.float32)
+    else:
+        rl, lnq = rl_term(out)
     metrics["rl"] = rl
+    if config.algo == "tac":
+        metrics["lnq"] = lnq
     return hyper.lam * bc + (1.0 - hyper.lam) * apply_rl * rl + aux, metrics

@@ -215,7 +215,7 @@ def learn_iteration(trainer: "Trainer", train_state: agent.TrainState, expert_bu
         return agent.update(trainer.agent_config, train_state, batch, k_update, hyper)
 
     train_state, metrics = jax.lax.scan(one, train_state, jax.random.split(key, cfg.updates_per_iteration))
-    return train_state, jax.tree.map(jnp.mean, metrics)
+    return train_state, losses.delayed_metric_means(metrics)
 
 
 def member_iteration(trainer: "Trainer", carry: Carry, hyper: Hyper, warmup: jax.Array,
