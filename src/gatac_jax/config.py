@@ -80,3 +80,53 @@ class EnvConfig:
     def steps_per_episode(self) -> int:
         """Env steps of the longest episode: the policy horizon, then the close, then the lift."""
         return self.horizon + self.close_steps + self.lift_steps
+
+
+@dataclasses.dataclass(frozen=True)
+class HandoverConfig:
+    """Human-to-robot handover (Handover-Sim's rules, `ga_ddpg.md` §8) on the robot, camera and action of `env`.
+
+    World frame as `EnvConfig`'s: robot base at (-0.05, 0, 0), table top z = 0, the person on the far side (+x).
+    Handover-Sim's base faces its world +y with the goal 0.30 m ahead of it and 0.375 m above it; here the base
+    faces +x, so the goal keeps that offset from the base. `env.horizon` is the policy's step budget (the
+    observation's remaining_steps) before the gripper closes, as in `GraspEnv`.
+    """
+
+    env: EnvConfig = EnvConfig()
+    wait_time: float = 0.0  # s at the initial configuration before the policy acts: 3.0 is the "hold" variant
+    close_time: float = 0.45  # s closing the gripper (Handover-Sim: 0.5 s; whole 0.15 s steps)
+    retreat_step: float = 0.03  # m toward the goal per 0.15 s step after the close (Handover-Sim's)
+    goal: tuple[float, float, float] = (0.25, 0.0, 0.375)  # m, world: base + (0.30, 0, 0.375)
+    goal_radius: float = 0.15  # m: the hand within this of the goal counts for success
+    release_time: float = 0.1  # s of pad (or non-pad robot) contact that releases the object
+    success_time: float = 0.1  # s the success condition must hold
+    timeout: float = 13.0  # s from the episode's start
+    # Handover-Sim's initial joints (`ga_ddpg.md` §8.1): the hand ahead of the base, pointing forward and down.
+    initial_qpos: tuple[float, ...] = (0.0, -1.285, 0.0, -2.356, 0.0, 1.571, 0.785)
+    # The grip frame's start (human side) and hold (in reach) positions, world, uniform per axis between low and high.
+    start_low: tuple[float, float, float] = (0.85, -0.15, 0.15)
+    start_high: tuple[float, float, float] = (0.95, 0.15, 0.25)
+    hold_low: tuple[float, float, float] = (0.48, -0.12, 0.20)
+    hold_high: tuple[float, float, float] = (0.58, 0.12, 0.32)
+    grip_yaw: float = 0.4  # rad: the grip yaw (which way the person's side faces) ~ U(-grip_yaw, grip_yaw) about +x
+    approach_time: tuple[float, float] = (1.5, 2.5)  # s of the minimum-jerk move
+    sway_amplitude: tuple[float, float, float, float] = (0.01, 0.01, 0.008, 0.05)  # m (x, y, z), rad (yaw)
+    sway_frequency: tuple[float, float] = (0.2, 0.5)  # Hz, per axis
+
+    def __post_init__(self):
+        for name in ("wait_time", "close_time", "release_time", "success_time"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+        if self.timeout <= self.wait_time:
+            raise ValueError(f"timeout {self.timeout} s leaves no time after the wait {self.wait_time} s")
+        if self.approach_time[0] < 0 or self.approach_time[1] < self.approach_time[0]:
+            raise ValueError(f"approach_time must be an ordered range >= 0, got {self.approach_time}")
+
+    def steps(self, seconds: float) -> int:
+        """Whole 0.15 s env steps covering `seconds` (rounded to the nearest step)."""
+        return int(round(seconds / self.env.control_dt))
+
+    @property
+    def timeout_steps(self) -> int:
+        """Env steps before the timeout: the first step that ends at or after `timeout` s."""
+        return int(math.ceil(self.timeout / self.env.control_dt - 1e-9))

@@ -76,7 +76,7 @@ class GraspEnv:
         self.objects = (objects,) if isinstance(objects, ObjectSpec) else tuple(objects)
         if not self.objects:
             raise ValueError("GraspEnv needs at least one object")
-        self.mj_model, index = build_model(object_table.template_object(self.objects))
+        self.mj_model, index = self._build_scene(object_table.template_object(self.objects))
         self.index = object_table.mark_mesh_slots(self.mj_model, index, len(self.objects))
         self.mjx_model = put_model(self.mj_model)
         self.table = object_table.build_table(self.objects)
@@ -85,6 +85,10 @@ class GraspEnv:
         if abs(self.n_substeps * timestep - config.control_dt) > 1e-9:
             raise ValueError(f"control_dt {config.control_dt} is not a multiple of the timestep {timestep}")
         self._data_template = mjx.make_data(self.mjx_model)
+
+    def _build_scene(self, template: ObjectSpec):
+        """The compiled MjModel and its SceneIndex, with `template` as the object (a subclass adds to the scene)."""
+        return build_model(template)
 
     @property
     def num_objects(self) -> int:
@@ -127,7 +131,9 @@ class GraspEnv:
         return self._initial_state(state.info["key"], state.info["object_id"], q_arm, state.info["object_start"],
                                    obj_quat, ok)
 
-    def _initial_state(self, key, object_id, q_arm, obj_pos, obj_quat, reset_ok) -> State:
+    def _initial_data(self, q_arm: jax.Array, obj_pos: jax.Array, obj_quat: jax.Array) -> mjx.Data:
+        """Data at rest with the arm at `q_arm` (7,) rad, the gripper open and the object at (obj_pos (3,) m,
+        obj_quat (4,) wxyz); not yet forwarded."""
         cfg, idx = self.config, self.index
         qpos = jnp.asarray(self.mj_model.qpos0, dtype=jnp.float32)
         qpos = qpos.at[jnp.asarray(idx.arm_qpos)].set(q_arm)
@@ -136,7 +142,11 @@ class GraspEnv:
         qpos = qpos.at[idx.object_qpos + 3 : idx.object_qpos + 7].set(obj_quat)
         ctrl = jnp.zeros(self.mj_model.nu).at[jnp.asarray(idx.arm_actuators)].set(q_arm)
         ctrl = ctrl.at[idx.gripper_actuator].set(cfg.gripper_open)
-        data = self._data_template.replace(qpos=qpos, ctrl=ctrl)
+        return self._data_template.replace(qpos=qpos, ctrl=ctrl)
+
+    def _initial_state(self, key, object_id, q_arm, obj_pos, obj_quat, reset_ok) -> State:
+        cfg = self.config
+        data = self._initial_data(q_arm, obj_pos, obj_quat)
         model = self.model(object_id)
         data = mjx.forward(model, data)
 

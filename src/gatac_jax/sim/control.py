@@ -10,6 +10,9 @@ so that the hand ends each action close to where it was sent.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from typing import Any
+
 import jax
 import jax.numpy as jnp
 from mujoco import mjx
@@ -75,18 +78,41 @@ def simulate_action(
 
     The gripper servo is commanded `gripper_target` (half-opening in m: 0.04 open, 0 closed) for the whole action.
     """
+    data, _ = simulate_action_with(model, data, index, arm_target, gripper_target, n_substeps, ramp_fraction,
+                                   lambda d, carry, i: (d, carry), None)
+    return data
+
+
+# (data after physics step i, carry, i) -> (data for step i + 1, carry): what a scene moves kinematically between
+# physics steps (the handover's hand and held object) and what it tallies per step (contacts).
+SubstepHook = Callable[[mjx.Data, Any, jax.Array], tuple[mjx.Data, Any]]
+
+
+def simulate_action_with(
+    model: mjx.Model,
+    data: mjx.Data,
+    index: SceneIndex,
+    arm_target: jax.Array,
+    gripper_target: jax.Array,
+    n_substeps: int,
+    ramp_fraction: float,
+    hook: SubstepHook,
+    carry: Any,
+) -> tuple[mjx.Data, Any]:
+    """`simulate_action`, with `hook` run after every physics step; returns (data, the hook's final carry)."""
     arm_act = jnp.asarray(index.arm_actuators)
     q_start = data.qpos[jnp.asarray(index.arm_qpos)]
     g_start = data.ctrl[index.gripper_actuator]
     ramp_steps = max(1, int(round(ramp_fraction * n_substeps)))
 
-    def substep(d, i):
+    def substep(state, i):
+        d, c = state
         # Smoothstep: the commanded joint velocity is zero at both ends, so the servos end the ramp without lag.
         t = jnp.minimum((i + 1) / ramp_steps, 1.0)
         alpha = t * t * (3.0 - 2.0 * t)
         ctrl = d.ctrl.at[arm_act].set(q_start + alpha * (arm_target - q_start))
         ctrl = ctrl.at[index.gripper_actuator].set(g_start + alpha * (gripper_target - g_start))
-        return mjx.step(model, d.replace(ctrl=ctrl)), None
+        return hook(mjx.step(model, d.replace(ctrl=ctrl)), c, i), None
 
-    data, _ = jax.lax.scan(substep, data, jnp.arange(n_substeps))
-    return data
+    (data, carry), _ = jax.lax.scan(substep, (data, carry), jnp.arange(n_substeps))
+    return data, carry
