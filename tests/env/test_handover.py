@@ -1,0 +1,150 @@
+"""The handover env: the hand carries the object, Handover-Sim's release rule, success, and each failure on a case
+built to cause it."""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from gatac_jax.config import EnvConfig, HandoverConfig
+from gatac_jax.env.handover import RETREAT, HandoverEnv
+from gatac_jax.sim import control, human_hand, object_spec
+from gatac_jax.sim.camera import CameraConfig
+from gatac_jax.sim.gripper import TCP_OFFSET
+from gatac_jax.sim.scene import TABLE_TOP_Z
+
+from helpers import oracle
+
+BATCH = 2
+# As tests/env/test_grasp_env.py: 4 policy actions, a 24 x 24 camera, the trigger off (the oracle grasps).
+CONFIG = HandoverConfig(env=EnvConfig(horizon=4, camera=CameraConfig(24, 24), grasp_trigger=False))
+HOLD = jnp.array([[0.50, -0.05, 0.25], [0.52, 0.05, 0.27]])  # m: the object's static hold positions, one per env
+
+
+class Compiled:
+    """The env and its jitted, batched functions, compiled once for the module."""
+
+    def __init__(self):
+        self.env = HandoverEnv(object_spec.TEST_BOX, CONFIG)
+        self.reset = jax.jit(jax.vmap(self.env.reset))
+        self.step = jax.jit(jax.vmap(self.env.step))
+        self.restart = jax.jit(jax.vmap(self.env.restart))
+        self.with_hand_pose = jax.jit(jax.vmap(self.env.with_hand_pose))
+        self.hand_pose = jax.jit(jax.vmap(lambda d: control.hand_pose(d, self.env.index)))
+        self.object_pose = jax.jit(jax.vmap(self.env.object_pose))
+        self.grip_pose = jax.jit(jax.vmap(human_hand.grip_pose))
+
+    def start(self, seed):
+        return self.reset(jax.random.split(jax.random.PRNGKey(seed), BATCH))
+
+    def static_hold(self, state):
+        """Restarts the episodes with the hand still at `HOLD` from the start (no approach, no sway)."""
+        traj = state.info["trajectory"]
+        zeros = jnp.zeros_like(traj.sway_amplitude)
+        static = traj._replace(start_pos=HOLD, hold_pos=HOLD, start_yaw=jnp.zeros(BATCH), hold_yaw=jnp.zeros(BATCH),
+                               approach_time=jnp.zeros(BATCH), sway_amplitude=zeros)
+        return self.restart(state, static)
+
+    def run(self, state, steps, action_fn=None):
+        for _ in range(steps):
+            action = jnp.zeros((BATCH, 6)) if action_fn is None else action_fn(state)
+            state = self.step(state, action)
+        return state
+
+
+@pytest.fixture(scope="module")
+def c():
+    return Compiled()
+
+
+def top_down_grasp(c, state):
+    """Grasp poses (hand pos (B, 3), rot (B, 3, 3)): top-down, the TCP 2.5 cm below the top of the 10 cm box."""
+    pos, quat = c.object_pose(state.data)
+    return jax.vmap(lambda p, q: oracle.top_down_grasp(p, oracle.object_yaw(q), p[2] + 0.025))(pos, quat)
+
+
+def test_the_object_rides_the_moving_hand_until_released_then_falls_and_drops(c):
+    state = c.run(c.start(0), 10)  # 1.5 s, mid-approach: the robot stays far from the hand
+    t = state.info["time_step"].astype(jnp.float32) * CONFIG.env.control_dt
+    grip_pos, _ = c.grip_pose(state.info["trajectory"], t)
+    obj_pos, _ = c.object_pose(state.data)
+    start = state.info["trajectory"].start_pos
+    assert float(jnp.linalg.norm(grip_pos - start, axis=-1).min()) > 0.1  # it did move
+    np.testing.assert_allclose(np.asarray(obj_pos), np.asarray(grip_pos), atol=1e-5)
+    assert bool(state.info["held"].all()) and not bool(state.done.any())
+
+    # Nothing holds the object once it is released (the human hand does not collide with it): it falls freely.
+    released = state.replace(info=dict(state.info, held=jnp.zeros(BATCH, bool)))
+    fallen = c.step(released, jnp.zeros((BATCH, 6)))
+    fall = np.asarray(obj_pos - c.object_pose(fallen.data)[0])
+    free_fall = 0.5 * 9.81 * CONFIG.env.control_dt**2  # 0.110 m in 0.15 s
+    np.testing.assert_allclose(fall[:, 2], free_fall, rtol=0.1)
+    np.testing.assert_allclose(fall[:, :2], 0.0, atol=2e-3)
+    landed = c.run(fallen, 3)
+    assert bool(landed.info["drop"].all()) and bool(landed.done.all())
+    assert not bool(landed.info["success"].any()) and not bool(landed.info["hand_contact"].any())
+    assert float(c.object_pose(landed.data)[0][:, 2].min()) > TABLE_TOP_Z - 0.01
+
+
+def test_a_scripted_grasp_on_a_static_hold_is_released_by_the_pads_and_succeeds(c):
+    state = c.static_hold(c.start(1))
+    grasp_pos, grasp_rot = top_down_grasp(c, state)
+    state = c.with_hand_pose(state, *jax.vmap(oracle.standoff_pose)(grasp_pos, grasp_rot))
+    assert bool(state.info["reset_ok"].all())
+
+    def act(s):
+        return jax.vmap(oracle.oracle_action)(*c.hand_pose(s.data), grasp_pos, grasp_rot)
+
+    # Policy (4 steps) and close (3 steps, 0.45 s): held until the pads have touched it for 0.1 s, then released.
+    state = c.run(state, CONFIG.env.horizon, act)
+    assert bool(state.info["held"].all())
+    start, _ = c.object_pose(state.data)
+    state = c.run(state, c.env.close_steps)
+    assert not bool(state.info["held"].any()), "the pads never released the object"
+    assert bool((state.info["phase"] == RETREAT).all())
+
+    state = c.run(state, 12)
+    assert bool(state.info["success"].all()), np.asarray(c.hand_pose(state.data)[0])
+    assert bool(state.done.all()) and float(state.reward.min()) == 1.0
+    assert not bool(state.info["hand_contact"].any() | state.info["drop"].any() | state.info["timeout"].any())
+    hand_pos, _ = c.hand_pose(state.data)
+    assert float(jnp.linalg.norm(hand_pos - jnp.asarray(CONFIG.goal), axis=-1).max()) < CONFIG.goal_radius
+    # The object went with the hand (the goal is 0.2 m nearer the robot), still between the fingers.
+    end, _ = c.object_pose(state.data)
+    assert float(jnp.linalg.norm(end - start, axis=-1).min()) > 0.08
+    hand_pos, hand_rot = c.hand_pose(state.data)
+    tcp = hand_pos + TCP_OFFSET * hand_rot[:, :, 2]
+    assert float(jnp.linalg.norm(end - tcp, axis=-1).max()) < 0.03
+
+
+def test_touching_the_human_hand_ends_the_episode_as_hand_contact(c):
+    state = c.static_hold(c.start(2))
+    # The gripper top-down, fingers along world y, one pad right above the middle human finger (grip +x of the
+    # object, 4.8 cm out), the fingertips 4 cm above it; then straight down through it.
+    obj_pos, _ = c.object_pose(state.data)
+    finger_top = human_hand.part_offsets(c.env.extents[0])[1, 2] + human_hand.FINGER_HALF_LENGTH \
+        + human_hand.FINGER_RADIUS
+    tcp = obj_pos + jnp.stack([human_hand.part_offsets(c.env.extents[0])[1, 0], 0.047, finger_top + 0.05])
+    rot = jnp.tile(jnp.array([[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]]), (BATCH, 1, 1))  # x, -y, -z
+    state = c.with_hand_pose(state, tcp + jnp.array([0.0, 0.0, TCP_OFFSET]), rot)
+    assert bool(state.info["reset_ok"].all()) and not bool(state.info["hand_contact"].any())
+    down = jnp.tile(jnp.array([0.0, 0.0, 0.03, 0.0, 0.0, 0.0]), (BATCH, 1))  # hand z points down
+    state = c.run(state, 3, lambda s: down)
+    assert bool(state.info["hand_contact"].all()) and bool(state.done.all())
+    assert not bool(state.info["success"].any())
+
+
+def test_an_episode_that_never_grasps_times_out_at_13_s(c):
+    state = c.run(c.start(3), CONFIG.timeout_steps - 1)  # the robot closes in the air and retreats: no release
+    assert not bool(state.done.any()) and bool(state.info["held"].all())
+    state = c.step(state, jnp.zeros((BATCH, 6)))
+    assert CONFIG.timeout_steps * CONFIG.env.control_dt >= CONFIG.timeout
+    assert bool(state.info["timeout"].all()) and bool(state.done.all())
+    assert not bool(state.info["success"].any() | state.info["hand_contact"].any() | state.info["drop"].any())
+
+
+def test_config_rejects_a_timeout_inside_the_wait():
+    with pytest.raises(ValueError):
+        dataclasses.replace(CONFIG, wait_time=3.0, timeout=2.0)
