@@ -272,13 +272,7 @@ class GraspEnv:
         obj_z = new_data.qpos[idx.object_qpos + 2]
         fell = in_policy & (obj_z < TABLE_TOP_Z)
         step_count = info["step"] + in_policy.astype(jnp.int32)
-        key, k_obs = jax.random.split(info["key"])
-        if observe:
-            obs_info, obs = self._observe(model, new_data, dict(info, step=step_count, key=key), k_obs)
-            trigger = cfg.grasp_trigger & use_trigger & pointcloud.cage_trigger(
-                obs["points"], obs["valid"], cfg.trigger_min_points, cfg.trigger_z_range)
-        else:
-            obs_info, obs, trigger = dict(info, step=step_count, key=key), state.obs, False
+        obs_info, obs, trigger = self._observe_step(model, new_data, info, step_count, state.obs, use_trigger, observe)
         policy_over = in_policy & ~fell & ((step_count >= cfg.horizon) | trigger | close)
         scripted_count = info["scripted_count"] + (in_close | in_lift).astype(jnp.int32)
         lift_done = in_lift & (scripted_count >= cfg.close_steps + cfg.lift_steps)
@@ -304,6 +298,19 @@ class GraspEnv:
         # step of the batch's episode loop would count as one more transition of it.
         frozen = jax.tree.map(lambda old, new: jnp.where(state.done, old, new), state, new_state)
         return frozen.replace(info=dict(frozen.info, policy_step=in_policy & ~state.done))
+
+    def _observe_step(self, model: mjx.Model, data: mjx.Data, info: dict[str, Any], step_count: jax.Array,
+                      last_obs: dict[str, jax.Array], use_trigger, observe: bool):
+        """After a step's physics: (info with the step count, the next key and the new cloud; the observation;
+        whether the cage trigger fires). Without `observe` the last observation stays and the trigger is off."""
+        cfg = self.config
+        key, k_obs = jax.random.split(info["key"])
+        if not observe:
+            return dict(info, step=step_count, key=key), last_obs, False
+        obs_info, obs = self._observe(model, data, dict(info, step=step_count, key=key), k_obs)
+        trigger = cfg.grasp_trigger & use_trigger & pointcloud.cage_trigger(
+            obs["points"], obs["valid"], cfg.trigger_min_points, cfg.trigger_z_range)
+        return obs_info, obs, trigger
 
     def _observe(self, model: mjx.Model, data: mjx.Data, info: dict[str, Any], key: jax.Array):
         """Casts the wrist camera, accumulates the target points and builds the observation.

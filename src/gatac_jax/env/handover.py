@@ -212,13 +212,7 @@ class HandoverEnv(GraspEnv):
 
         time_step = info["time_step"] + 1
         step_count = info["step"] + in_policy.astype(jnp.int32)
-        key, k_obs = jax.random.split(info["key"])
-        if observe:
-            obs_info, obs = self._observe(model, new_data, dict(info, step=step_count, key=key), k_obs)
-            trigger = cfg.grasp_trigger & use_trigger & pointcloud.cage_trigger(
-                obs["points"], obs["valid"], cfg.trigger_min_points, cfg.trigger_z_range)
-        else:
-            obs_info, obs, trigger = dict(info, step=step_count, key=key), state.obs, False
+        obs_info, obs, trigger = self._observe_step(model, new_data, info, step_count, state.obs, use_trigger, observe)
 
         failed = tally["hand_contact"] | tally["drop"] | unstable
         success = tally["success"] & ~failed
@@ -230,8 +224,8 @@ class HandoverEnv(GraspEnv):
         closed = in_close & (scripted_count >= self.close_steps)
         next_phase = jnp.where(waited, POLICY, jnp.where(policy_over, CLOSE, jnp.where(closed, RETREAT, phase)))
 
-        new_info = dict(obs_info, **dict(tally, success=success), phase=next_phase, scripted_count=scripted_count, time_step=time_step,
-                        policy_step=in_policy, fell=tally["drop"], timeout=timeout,
+        new_info = dict(obs_info, **dict(tally, success=success), phase=next_phase, scripted_count=scripted_count,
+                        time_step=time_step, policy_step=in_policy, fell=tally["drop"], timeout=timeout,
                         diverged=unstable)
         f32 = lambda x: x.astype(jnp.float32)  # noqa: E731
         new_state = State(
