@@ -207,7 +207,8 @@ def bench_update(preset: str, batch: int, algo: str, steps: int, num_points: int
     an earlier version of this benchmark timed updates ~3x faster than training ran them. `store_groups`
     (default: the preset's training default) stores the clouds' grouping with the rows, as
     `TrainConfig.store_groups` does; otherwise every update computes it. `precision`, `sa2_layout` and `point_norm`
-    (None: the preset's) are the encoder's (`PointNetConfig`), `skip_unapplied_rl` the loss's (`LossConfig`). `profile`: a `jax.profiler` trace of one more timed call goes to that folder."""
+    (None: the preset's) are the encoder's (`PointNetConfig`), `skip_unapplied_rl` the loss's (`LossConfig`).
+    `profile`: a `jax.profiler` trace of one more timed call goes to that folder."""
     from gatac_jax.learn import agent, replay
     from gatac_jax.learn.losses import Hyper, LossConfig
     from gatac_jax.learn.pointnet2 import PRESETS
