@@ -42,8 +42,8 @@ def test_aux_weight_scales_only_the_goal_terms(batch, algo):
     config = agent.AgentConfig(preset="cpu")
     state = agent.init(jax.random.PRNGKey(0), config, NUM_POINTS)
     key = jax.random.PRNGKey(2)
-    grouped = dict(batch, groups=agent.batch_groups(config, batch, ""),
-                   next_groups=agent.batch_groups(config, batch, "next_"))
+    groups, next_groups = agent.batch_groups(config, batch)
+    grouped = dict(batch, groups=groups, next_groups=next_groups)
 
     def both(weight):
         loss_config, hyper = LossConfig(algo=algo), HYPER._replace(aux_weight=jnp.float32(weight))

@@ -193,12 +193,20 @@ def grouping_rows(config: AgentConfig, rows: dict[str, jax.Array]) -> dict[str, 
     return out
 
 
-def batch_groups(config: AgentConfig, batch: dict[str, jax.Array], prefix: str) -> pointnet2.Groups:
-    """The grouping of the batch's `prefix` clouds: as stored with the rows, else computed here."""
-    if prefix + "groups_centres1" in batch:
-        return pointnet2.Groups(*(batch[f"{prefix}groups_{name}"].astype(jnp.int32) if "ok" not in name
-                                  else batch[f"{prefix}groups_{name}"] for name in pointnet2.Groups._fields))
-    return pointnet2.group_indices(PRESETS[config.preset], batch[prefix + "points"], batch[prefix + "valid"])
+def batch_groups(config: AgentConfig, batch: dict[str, jax.Array]) -> tuple[pointnet2.Groups, pointnet2.Groups]:
+    """The grouping of the batch's clouds s and s': as stored with the rows, else computed here.
+
+    Computed, both sets go through one `group_indices` call over 2B clouds: FPS is a loop of one small step per
+    centre, so on a GPU its cost is the number of steps, which one call over both sets halves."""
+    if "groups_centres1" in batch:
+        return tuple(pointnet2.Groups(*(batch[f"{prefix}groups_{name}"].astype(jnp.int32) if "ok" not in name
+                                        else batch[f"{prefix}groups_{name}"] for name in pointnet2.Groups._fields))
+                     for prefix in ("", "next_"))
+    both = pointnet2.group_indices(PRESETS[config.preset],
+                                   jnp.concatenate([batch["points"], batch["next_points"]]),
+                                   jnp.concatenate([batch["valid"], batch["next_valid"]]))
+    size = batch["points"].shape[0]
+    return (jax.tree.map(lambda a: a[:size], both), jax.tree.map(lambda a: a[size:], both))
 
 
 def update(config: AgentConfig, state: TrainState, batch: dict[str, jax.Array], key: jax.Array,
@@ -211,7 +219,8 @@ def update(config: AgentConfig, state: TrainState, batch: dict[str, jax.Array], 
     k_critic, k_actor, k_augment = jax.random.split(key, 3)
     actor_apply, critic_apply = config.actor.apply, config.critic.apply
     batch = augment.augment_batch(batch, k_augment, config.augment)
-    batch = dict(batch, groups=batch_groups(config, batch, ""), next_groups=batch_groups(config, batch, "next_"))
+    groups, next_groups = batch_groups(config, batch)
+    batch = dict(batch, groups=groups, next_groups=next_groups)
     step = state.step + 1
     apply_rl = ((step % config.loss.policy_delay) == 0).astype(jnp.float32)
 
