@@ -7,6 +7,12 @@ Complete events ("ph": "X") are summed by name within each process (a device, or
 in their own name and in their parents', so each process's rows are a breakdown, not a partition. `--by-kind`
 sums the names that differ only in a trailing number (XLA's `input_reduce_fusion_12`, `gemm_fusion_dot_3`, ...)
 and says how many events each row holds: where a GPU's time goes by kind of kernel.
+
+`--hlo FILE` (XLA's optimised module of the traced program, `XLA_FLAGS=--xla_dump_to=DIR --xla_dump_hlo_as_text`,
+the `*after_optimizations.txt`, plain or gzipped) sums the device kernels instead by the model op that made each
+fusion, read from its `op_name` metadata: the encoder layer (`sa1 LayerNorm`, `sa2 Dense`, ...), whether it is in
+the forward or the backward pass (`transpose(jvp(...))`), the FPS loop (`vmap()/while`), copies, and kernels
+without metadata by kind. `experiments/gpu_update_profile.sh` writes both files.
 """
 
 from __future__ import annotations
@@ -19,13 +25,59 @@ import re
 import sys
 from pathlib import Path
 
+_FUSION = re.compile(r"\s*(?:ROOT )?%([\w.\-]+) = (.*)")
+_OP_NAME = re.compile(r'op_name="([^"]*)"')
+_LAYER = re.compile(r"encoder/(sa\d|fc\d)(_norm)?(?:/(LayerNorm|Dense))?")
+
+
+def hlo_op_names(path: Path) -> dict[str, str]:
+    """Instruction name -> its op_name metadata ("" without), from an HLO text dump."""
+    opener = gzip.open if path.suffix == ".gz" else open
+    out = {}
+    with opener(path, "rt") as f:
+        for line in f:
+            m = _FUSION.match(line)
+            if m and m.group(1) not in out:
+                op = _OP_NAME.search(m.group(2))
+                out[m.group(1)] = op.group(1) if op else ""
+    return out
+
+
+def model_op(kernel: str, op_names: dict[str, str]) -> str:
+    """The row of a device kernel under `--hlo`: the trace names XLA's `fusion.12` as `fusion_12`."""
+    if kernel.startswith("memcpy") or kernel.startswith("Memcpy"):
+        return "copies"
+    op = op_names.get(re.sub(r"_(\d+)$", r".\1", kernel), op_names.get(kernel, ""))
+    if not op:
+        return f"no metadata: {re.sub(r'[._]\d+$', '', kernel)}"
+    if "vmap()/while" in op:
+        return "FPS loop (grouping)"
+    layer = _LAYER.search(op)
+    if not layer:  # the encoder's pools, gathers and concatenations sit outside its named layers
+        return "encoder, between its layers (pools, gathers)" if "encoder/" in op else "other ops"
+    name, head_norm, module = layer.groups()
+    if head_norm or module == "LayerNorm":
+        module = "LayerNorm"
+    elif name.startswith("fc") or module == "Dense":
+        module = "Dense"
+    else:
+        module = "other (gather, pool)"
+    part = "backward" if "transpose(jvp" in op else "forward"
+    return f"{name} {module} {part}"
+
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("trace_dir", type=Path)
     p.add_argument("--top", type=int, default=15)
     p.add_argument("--by-kind", action="store_true", help="merge names that differ only in a trailing number")
+    p.add_argument("--hlo", type=Path, metavar="FILE",
+                   help="sum the device kernels by the model op that made them, from this HLO dump")
     args = p.parse_args(argv)
+    if args.hlo is not None and not args.hlo.is_file():
+        print(f"error: no HLO dump at {args.hlo}", file=sys.stderr)
+        return 2
+    op_names = hlo_op_names(args.hlo) if args.hlo is not None else None
     files = sorted(args.trace_dir.rglob("*.trace.json.gz"))
     if not files:
         print(f"error: no *.trace.json.gz under {args.trace_dir}", file=sys.stderr)
@@ -40,7 +92,11 @@ def main(argv: list[str] | None = None) -> int:
         if e.get("ph") != "X":
             continue
         process = names.get(e["pid"], str(e["pid"]))
-        name = re.sub(r"[._]\d+$", "", e["name"]) if args.by_kind else e["name"]
+        device = "/device:" in process
+        if op_names is not None and device:
+            name = model_op(e["name"], op_names)
+        else:
+            name = re.sub(r"[._]\d+$", "", e["name"]) if args.by_kind else e["name"]
         per_process[process][name] += e.get("dur", 0.0)
         counts[process][name] += 1
         lo, hi = span.get(process, [float("inf"), 0.0])
