@@ -18,5 +18,6 @@ python3 experiments/trace_summary.py "$trace" --top 60 > "$out/trace_names.txt"
 cp "$(ls "$trace"/*/plugins/profile/*/*.trace.json.gz | head -1)" "$out/trace.json.gz"
 # The optimised module of the timed program (the largest "after optimizations" dump), compressed.
 hlo=$(ls -S "$dump"/*jit_run*after_optimizations.txt 2>/dev/null | head -1)
-[ -n "$hlo" ] && gzip -c "$hlo" > "$out/jit_run_after_optimizations.txt.gz"
+[ -n "$hlo" ] && gzip -c "$hlo" > "$out/jit_run_after_optimizations.txt.gz" \
+  && python3 experiments/trace_summary.py "$trace" --top 40 --hlo "$hlo" > "$out/trace_ops.txt"
 ls -la "$out"
