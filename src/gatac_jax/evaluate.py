@@ -7,6 +7,11 @@ Writes the table as markdown (--markdown) and CSV (--csv), and JSON (--json) in 
 `std` beside each `success` (several checkpoints: {"checkpoints": {label: ...}}), and a bar chart of the success
 per object with 95 % confidence intervals (--plot; by default next to the first of --markdown, --csv, --json that
 is given, as a .png of the same name).
+
+`--benchmark handover` runs the policies in the human-to-robot handover scene instead (`env/handover.py`,
+Handover-Sim's rules; --variant hold waits 3 s first, wo-hold does not) for --episodes scenes per object (default
+144) under each seed, and prints the seed's Table 2 layout: one row per metric (success, mean accumulated exec /
+plan / total time over the successes, each failure), one column per checkpoint, mean +- std over the seeds.
 """
 
 from __future__ import annotations
@@ -23,6 +28,8 @@ from gatac_jax.cli import ArgumentParser, output_file, quiet_logging
 from gatac_jax.jax_setup import enable_compilation_cache
 from gatac_jax.training.evaluation import ACTORS, evaluate_run, plot_success
 
+BENCHMARKS = ("grasp", "handover")
+EPISODES = {"grasp": 30, "handover": 144}  # default --episodes per object and seed
 
 
 def parse_args(argv):
@@ -34,7 +41,12 @@ def parse_args(argv):
     p.add_argument("--objects", default="ycb", help="ycb (default), train, a mesh file / folder (needs --scale), or a "
                                                   "comma-separated list of these")
     p.add_argument("--scale", type=float, help="mesh units -> metres, for mesh paths")
-    p.add_argument("--episodes", type=int, default=30, help="episodes per object and seed (default 30)")
+    p.add_argument("--benchmark", choices=BENCHMARKS, default="grasp",
+                   help="grasp (default): tabletop grasp and lift; handover: the human-to-robot handover scene")
+    p.add_argument("--variant", choices=("hold", "wo-hold"),
+                   help="handover only: hold (default) waits 3 s at the initial joints first, wo-hold does not")
+    p.add_argument("--episodes", type=int,
+                   help="episodes per object and seed (default: 30 for grasp, 144 scenes for handover)")
     p.add_argument("--seeds", type=int, default=3, help="evaluation seeds (default 3)")
     p.add_argument("--num-envs", type=int, help="envs per batch (default: the run's --num-envs)")
     p.add_argument("--actor", choices=ACTORS, default="online",
@@ -48,6 +60,11 @@ def parse_args(argv):
                    help="write a bar chart per object with 95 %% intervals (default: beside the first table file, "
                         ".png)")
     args = p.parse_args(argv)
+    if args.variant is not None and args.benchmark != "handover":
+        p.error("--variant is an option of --benchmark handover")
+    args.variant = args.variant or "hold"
+    if args.episodes is None:
+        args.episodes = EPISODES[args.benchmark]
     for name in ("episodes", "seeds", "num_envs"):
         value = getattr(args, name)
         if value is not None and value < 1:
@@ -82,12 +99,36 @@ def _label(run_dir: Path, taken: set[str]) -> str:
     return label
 
 
+def write_handover(args, results: dict[str, dict]) -> int:
+    """Prints Table 2's layout and writes it as markdown, CSV and JSON where asked."""
+    from gatac_jax.training import handover_eval
+
+    header, rows = handover_eval.table_rows(results)
+    table = markdown(header, rows)
+    print(f"\nHandover ({args.variant}) on {args.objects}: {args.episodes} scenes x {args.seeds} seeds per object; "
+          f"mean ± std over seeds\n\n{table}", end="")
+    if args.markdown:
+        args.markdown.write_text(table)
+    if args.csv:
+        with args.csv.open("w", newline="") as f:
+            writer = csv.writer(f)
+            writer.writerow(["metric"] + [f"{lab} {k}" for lab in results for k in ("mean", "std")])
+            for key, label, unit in handover_eval.METRICS:
+                writer.writerow([f"{label} ({unit})"] + [f"{r['metrics'][key][k]:.4f}" for r in results.values()
+                                                        for k in ("mean", "std")])
+    if args.json:
+        payload = next(iter(results.values())) if len(results) == 1 else {"checkpoints": results}
+        args.json.write_text(json.dumps(payload, indent=2) + "\n")
+    return 0
+
+
 def main(argv=None) -> int:
     args = parse_args(sys.argv[1:] if argv is None else argv)
     quiet_logging()
     enable_compilation_cache()
     from gatac_jax.objects import library
     from gatac_jax.objects.mesh_import import MeshImportError
+    from gatac_jax.training import handover_eval
     from gatac_jax.training.checkpoint import CheckpointError, load_config
 
     try:
@@ -97,13 +138,21 @@ def main(argv=None) -> int:
         results: dict[str, dict] = {}
         for run_dir in args.checkpoint:
             label = _label(run_dir, set(results))
-            results[label] = evaluate_run(run_dir, args.step, objects, args.episodes, args.seeds, args.num_envs,
-                                          args.actor)
-            print(f"{label}: overall {results[label]['overall']:.3f} ± {results[label]['overall_std']:.3f}",
-                  flush=True)
+            if args.benchmark == "handover":
+                results[label] = handover_eval.evaluate_run(run_dir, args.step, objects, args.episodes, args.seeds,
+                                                            args.num_envs, args.actor, args.variant == "hold")
+                m = results[label]["metrics"]["success"]
+                print(f"{label}: success {m['mean']:.3f} ± {m['std']:.3f}", flush=True)
+            else:
+                results[label] = evaluate_run(run_dir, args.step, objects, args.episodes, args.seeds,
+                                              args.num_envs, args.actor)
+                print(f"{label}: overall {results[label]['overall']:.3f} ± {results[label]['overall_std']:.3f}",
+                      flush=True)
     except (CheckpointError, MeshImportError, ValueError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
+    if args.benchmark == "handover":
+        return write_handover(args, results)
     header, rows = table_rows(results)
     table = markdown(header, rows)
     print(f"\nSuccess on {args.objects} ({args.episodes} episodes x {args.seeds} seeds per object; mean ± std over "

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from gatac_jax.config import EnvConfig, HandoverConfig
+from gatac_jax.env import handover_rollout, rollout
 from gatac_jax.env.handover import RETREAT, HandoverEnv
 from gatac_jax.sim import control, human_hand, object_spec
 from gatac_jax.sim.camera import CameraConfig
@@ -148,3 +149,36 @@ def test_an_episode_that_never_grasps_times_out_at_13_s(c):
 def test_config_rejects_a_timeout_inside_the_wait():
     with pytest.raises(ValueError):
         dataclasses.replace(CONFIG, wait_time=3.0, timeout=2.0)
+
+
+def test_the_episode_driver_runs_every_episode_to_its_end_and_reports_handover_sims_outcome(c):
+    """`handover_rollout.run` over the whole timeout: env 0 grasps a static hold (the scripted grasp above) and
+    succeeds; env 1 never moves toward the object and times out at 13 s. Outcome flags and exec times agree with
+    the step-by-step episodes of the tests above."""
+    grasping = c.static_hold(c.start(1))
+    grasp_pos, grasp_rot = top_down_grasp(c, grasping)
+    grasping = c.with_hand_pose(grasping, *jax.vmap(oracle.standoff_pose)(grasp_pos, grasp_rot))
+    idle = c.start(3)
+    first = jnp.array([True, False])
+    states = jax.tree.map(lambda a, b: jnp.where(first.reshape((BATCH,) + (1,) * (a.ndim - 1)), a, b), grasping, idle)
+
+    def decide(s, key):
+        action = jax.vmap(oracle.oracle_action)(*c.hand_pose(s.data), grasp_pos, grasp_rot)
+        return rollout.Decision(jnp.where(first[:, None], action, 0.0), jnp.zeros(BATCH, bool),
+                                jnp.zeros(BATCH, bool))
+
+    keys = handover_rollout.step_keys(jax.random.PRNGKey(0), c.env)
+    assert keys.shape[0] == CONFIG.timeout_steps
+    final = jax.jit(lambda s, k: handover_rollout.run(c.env, s, k, decide))(states, keys)
+    out = handover_rollout.outcome(c.env, final)
+    assert bool(final.done.all())
+    np.testing.assert_array_equal(out["success"], [True, False])
+    np.testing.assert_array_equal(out["timeout"], [False, True])
+    assert not bool(out["hand_contact"].any() | out["drop"].any() | out["diverged"].any())
+    # The grasp: 4 policy steps, 3 closing, then the retreat until the hand is within 0.15 m of the goal.
+    assert CONFIG.env.horizon + c.env.close_steps < int(final.info["time_step"][0]) < CONFIG.timeout_steps
+    np.testing.assert_allclose(out["exec_time"], final.info["time_step"] * CONFIG.env.control_dt)
+    assert float(out["exec_time"][1]) == pytest.approx(CONFIG.timeout_steps * CONFIG.env.control_dt)
+    np.testing.assert_array_equal(out["steps"], [CONFIG.env.horizon, CONFIG.env.horizon])
+    with pytest.raises(ValueError, match="step keys"):
+        handover_rollout.run(c.env, states, keys[:-1], decide)

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from gatac_jax import evaluate, train
-from gatac_jax.training import checkpoint, evaluation, loop
+from gatac_jax.training import checkpoint, evaluation, handover_eval, loop
 from gatac_jax.training.config import TrainConfig
 from gatac_jax.training.trainer import init_carry, run_key, schedule_key
 
@@ -219,3 +219,27 @@ def test_a_run_that_turns_non_finite_stops_before_saving_it(tmp_path, capsys):
     assert "error: iteration 2 turned non-finite" in err and "the last checkpoint is none" in err
     assert not (run / "checkpoints").exists() or checkpoint.latest_step(run) is None
     assert len(rows(run)) == 1  # the warm-up iteration's row; the non-finite one is not written
+
+
+def test_evaluate_handover_prints_table_2_and_writes_it(runs, tmp_path, capsys):
+    """`evaluate --benchmark handover`: the trained checkpoint acts in the handover scene unchanged; 9 scenes per
+    seed (one per YCB proxy) in batches of 4, so the last batch's extra envs are dropped."""
+    out_json, out_md, out_csv = tmp_path / "t2.json", tmp_path / "t2.md", tmp_path / "t2.csv"
+    argv = ["--benchmark", "handover", "--checkpoint", str(runs["straight"]), "--episodes", "1", "--seeds", "2",
+            "--variant", "wo-hold", "--json", str(out_json), "--markdown", str(out_md), "--csv", str(out_csv)]
+    assert evaluate.main(argv) == 0
+    printed = capsys.readouterr().out
+    assert "Handover (wo-hold) on ycb: 1 scenes x 2 seeds" in printed and "failure: hand contact (%)" in printed
+    result = json.loads(out_json.read_text())
+    assert result["variant"] == "w/o hold" and len(result["seeds"]) == 2
+    assert set(result["metrics"]) == {key for key, _, _ in handover_eval.METRICS}
+    for row in result["seeds"]:
+        rates = [row[k] for k in ("success", "hand_contact", "drop", "timeout")]
+        assert all(0.0 <= r <= 1.0 for r in rates)
+        # Every episode ended by a success or a failure (flags can coincide), in multiples of 1/9.
+        assert sum(rates) >= 1.0 - 1e-9
+        assert all(abs(9 * r - round(9 * r)) < 1e-6 for r in rates)
+    assert len(result["objects"]) == 9 and {o["episodes"] for o in result["objects"].values()} == {2}
+    lines = out_md.read_text().splitlines()
+    assert len(lines) == 2 + len(handover_eval.METRICS) and "straight" in lines[0]
+    assert len(out_csv.read_text().splitlines()) == 1 + len(handover_eval.METRICS)
