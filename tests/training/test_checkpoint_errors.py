@@ -84,3 +84,41 @@ def test_evaluate_refuses_an_output_file_in_a_missing_folder_before_writing_any(
     with pytest.raises(SystemExit):
         evaluate.main(["--checkpoint", "x", flag, str(tmp_path)])  # a folder, not a file
     assert f"argument {flag}: {tmp_path} is a folder, not a file" in capsys.readouterr().err
+
+
+_SAVE = """
+import jax, jax.numpy as jnp, numpy as np, sys
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
+from gatac_jax.training import checkpoint
+from gatac_jax.training.config import TrainConfig
+assert len(jax.devices()) == 2
+sharded = jax.device_put(jnp.arange(8.0), NamedSharding(Mesh(np.array(jax.devices()), ("d",)), PartitionSpec("d")))
+checkpoint.save(sys.argv[1], 3, {"a": sharded, "b": jnp.ones(3)}, TrainConfig(), {"iteration": 3})
+"""
+_RESTORE = """
+import jax, jax.numpy as jnp, sys
+from gatac_jax.training import checkpoint
+assert len(jax.devices()) == 1
+carry = checkpoint.restore_carry(sys.argv[1], {"a": jnp.zeros(8), "b": jnp.zeros(3)}, 3)
+print(float(carry["a"].sum()), float(carry["b"].sum()))
+"""
+
+
+def test_a_checkpoint_saved_on_two_devices_restores_on_one(tmp_path):
+    """A run trained on 2 CPU devices (one per core) is evaluated on a machine with another device count (one
+    GPU): the arrays come back onto this process's device, whatever sharding they were saved with."""
+    import os
+    import subprocess
+    import sys
+
+    def python(code, devices):
+        env = dict(os.environ, JAX_PLATFORMS="cpu",
+                   XLA_FLAGS=f"--xla_force_host_platform_device_count={devices}")
+        return subprocess.run([sys.executable, "-c", code, str(tmp_path / "run")], env=env, capture_output=True,
+                              text=True, timeout=300)
+
+    saved = python(_SAVE, 2)
+    assert saved.returncode == 0, saved.stderr[-2000:]
+    restored = python(_RESTORE, 1)
+    assert restored.returncode == 0, restored.stderr[-2000:]
+    assert restored.stdout.split() == ["28.0", "3.0"]

@@ -109,7 +109,11 @@ def restore_carry(run_dir: str | Path, template: Any, step: int | None = None) -
     """The carry of checkpoint `step`, rebuilt on `template` (a carry of the same config: `init_carry(config)`)."""
     step = _require_step(run_dir, step)
     leaves, treedef = jax.tree.flatten(template)
-    abstract = {f"leaf_{i:05d}": jax.ShapeDtypeStruct(np.shape(x), x.dtype) for i, x in enumerate(leaves)}
+    # Onto this process's first device: without a sharding orbax restores the one the arrays were saved with,
+    # which a machine with another device count (a run of 2 CPU devices evaluated on one GPU) does not have.
+    device = jax.sharding.SingleDeviceSharding(jax.devices()[0])
+    abstract = {f"leaf_{i:05d}": jax.ShapeDtypeStruct(np.shape(x), x.dtype, sharding=device)
+                for i, x in enumerate(leaves)}
     try:
         with _manager(run_dir, create=False) as manager:
             stored = manager.restore(step, args=ocp.args.Composite(carry=ocp.args.StandardRestore(abstract)))["carry"]
