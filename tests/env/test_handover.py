@@ -1,6 +1,7 @@
 """The handover env: the hand carries the object, Handover-Sim's release rule, success, and each failure on a case
 built to cause it."""
 
+import copy
 import dataclasses
 
 import jax
@@ -10,7 +11,8 @@ import pytest
 
 from gatac_jax.config import EnvConfig, HandoverConfig
 from gatac_jax.env import handover_rollout, rollout
-from gatac_jax.env.handover import RETREAT, HandoverEnv
+from gatac_jax.env.grasp import POLICY
+from gatac_jax.env.handover import RETREAT, WAIT, HandoverEnv
 from gatac_jax.sim import control, human_hand, object_spec
 from gatac_jax.sim.camera import CameraConfig
 from gatac_jax.sim.gripper import TCP_OFFSET
@@ -182,3 +184,102 @@ def test_the_episode_driver_runs_every_episode_to_its_end_and_reports_handover_s
     np.testing.assert_array_equal(out["steps"], [CONFIG.env.horizon, CONFIG.env.horizon])
     with pytest.raises(ValueError, match="step keys"):
         handover_rollout.run(c.env, states, keys[:-1], decide)
+
+
+def _scripted_tally(c, contacts, held=True, goal=None):
+    """Runs `HandoverEnv._tally` over one env's physics steps with the contacts of each step given (dicts of
+    `_contacts`' flags, False where unnamed) instead of read from the engine; `goal` moves the success goal (m).
+    Returns the tally after each step."""
+    env = copy.copy(c.env)
+    if goal is not None:
+        env.handover = dataclasses.replace(env.handover, goal=tuple(float(x) for x in goal))
+    state = jax.tree.map(lambda x: x[0], c.static_hold(c.start(4)))
+    tally = {k: state.info[k] for k in ("held", "pad_count", "passive_count", "success_count", "success",
+                                        "hand_contact", "drop")}
+    tally["held"] = jnp.asarray(held)
+    names = ("left_pad", "right_pad", "robot", "human", "table")
+    out = []
+    for flags in contacts:
+        env._contacts = lambda data, flags=flags: {n: jnp.asarray(n in flags) for n in names}
+        _, tally = env._tally(state.data, tally, state.info, jnp.zeros(()))
+        out.append(jax.tree.map(np.asarray, tally))
+    return out, state
+
+
+def test_the_release_needs_unbroken_pad_contact_or_robot_contact_without_the_pads_for_0_1_s(c):
+    n = c.env.release_substeps
+    assert n == round(CONFIG.release_time / 0.005) == 20
+    both = {"left_pad", "right_pad", "robot"}
+    # Both pads for n - 1 steps, one step apart, then n steps: released at the n-th unbroken step, not before.
+    steps, _ = _scripted_tally(c, [both] * (n - 1) + [set()] + [both] * n)
+    held = [bool(s["held"]) for s in steps]
+    assert all(held[:2 * n - 1]) and not held[2 * n - 1]
+    assert int(steps[n - 2]["pad_count"]) == n - 1 and int(steps[n - 1]["pad_count"]) == 0
+    # The passive rule: the robot touching the object with neither pad, for n steps.
+    steps, _ = _scripted_tally(c, [{"robot"}] * n)
+    assert [bool(s["held"]) for s in steps] == [True] * (n - 1) + [False]
+    # One pad is neither rule: the object stays in the human hand.
+    steps, _ = _scripted_tally(c, [{"left_pad", "robot"}] * (2 * n))
+    assert all(bool(s["held"]) for s in steps)
+    assert not any(bool(s["success"]) or bool(s["drop"]) for s in steps)
+
+
+def test_success_needs_both_pads_with_the_hand_within_the_goal_radius_for_0_1_s(c):
+    n = c.env.success_substeps
+    both = {"left_pad", "right_pad", "robot"}
+    state = jax.tree.map(lambda x: x[0], c.static_hold(c.start(4)))
+    hand = np.asarray(state.data.xpos[c.env.index.hand_body])
+    inside = hand + np.array([CONFIG.goal_radius - 0.01, 0.0, 0.0])  # the goal 0.14 m from the hand
+    outside = hand + np.array([CONFIG.goal_radius + 0.01, 0.0, 0.0])
+    steps, _ = _scripted_tally(c, [both] * (n - 1) + [{"robot"}] + [both] * n, held=False, goal=inside)
+    success = [bool(s["success"]) for s in steps]
+    assert not any(success[:2 * n - 1]) and success[2 * n - 1]
+    steps, _ = _scripted_tally(c, [both] * (2 * n), held=False, goal=outside)
+    assert not any(bool(s["success"]) for s in steps)
+    # Released, off both pads and on the table: a drop (and never a success).
+    steps, _ = _scripted_tally(c, [{"table"}], held=False, goal=inside)
+    assert bool(steps[0]["drop"]) and not bool(steps[0]["success"])
+
+
+def test_the_hand_moves_smoothly_from_start_to_hold_then_sways_about_it_from_zero():
+    traj = human_hand.Trajectory(
+        start_pos=jnp.array([0.9, 0.1, 0.2]), hold_pos=jnp.array([0.5, -0.05, 0.3]), start_yaw=jnp.array(0.3),
+        hold_yaw=jnp.array(0.1), approach_time=jnp.array(2.0), sway_amplitude=jnp.array([0.01, 0.01, 0.008, 0.05]),
+        sway_frequency=jnp.array([0.2, 0.3, 0.4, 0.5]), sway_phase=jnp.array([0.5, 1.0, 2.0, 3.0]))
+    times = jnp.linspace(0.0, 13.0, 2601)  # 5 ms apart
+    pos, yaw = jax.vmap(lambda t: human_hand.grip_pose(traj, t))(times)
+    np.testing.assert_allclose(pos[0], traj.start_pos, atol=1e-6)
+    arrive = int(np.searchsorted(np.asarray(times), 2.0))
+    np.testing.assert_allclose(pos[arrive], traj.hold_pos, atol=1e-6)
+    np.testing.assert_allclose(yaw[arrive], traj.hold_yaw, atol=1e-6)
+    # Minimum jerk: at rest at both ends of the move, no jump anywhere (its peak speed is 1.875 d / T = 0.40 m/s
+    # for these 0.42 m in 2 s; the sway adds < 0.03 m/s).
+    speed = np.linalg.norm(np.diff(np.asarray(pos), axis=0), axis=1) / 0.005
+    assert speed[0] < 1e-3 and speed[arrive - 1] < 0.02 and speed.max() < 0.45
+    # The sway: never beyond twice its amplitude from the hold pose, and it does move.
+    after = np.asarray(pos[arrive:]) - np.asarray(traj.hold_pos)
+    assert np.all(np.abs(after) <= 2 * np.asarray(traj.sway_amplitude[:3]) + 1e-6)
+    assert np.all(np.ptp(after, axis=0) > 0.5 * np.asarray(traj.sway_amplitude[:3]))
+    assert np.abs(np.asarray(yaw[arrive:]) - 0.1).max() <= 2 * 0.05 + 1e-6
+
+
+def test_the_hold_variant_waits_at_the_initial_joints_whatever_the_action(c):
+    """In the wait (`wait_time`, the "hold" variant) the action is ignored and the arm holds still; the policy
+    phase starts after it."""
+    env = copy.copy(c.env)
+    env.wait_steps = 3
+    step = jax.jit(jax.vmap(env.step))
+    state = c.start(5)
+    state = state.replace(info=dict(state.info, phase=jnp.full(BATCH, WAIT, jnp.int32)))
+    start_pos, _ = c.hand_pose(state.data)
+    push = jnp.tile(jnp.array([0.0, 0.0, 0.03, 0.0, 0.0, 0.0]), (BATCH, 1))  # 3 cm forward along the hand's z
+    for i in range(3):
+        assert bool((state.info["phase"] == WAIT).all())
+        state = step(state, push)
+    pos, _ = c.hand_pose(state.data)
+    assert float(jnp.linalg.norm(pos - start_pos, axis=-1).max()) < 2e-3
+    assert bool((state.info["phase"] == POLICY).all()) and int(state.info["step"].max()) == 0
+    state = step(state, push)
+    moved, _ = c.hand_pose(state.data)
+    assert float(jnp.linalg.norm(moved - pos, axis=-1).min()) > 0.02
+    assert int(state.info["step"].min()) == 1
