@@ -99,27 +99,48 @@ def _label(run_dir: Path, taken: set[str]) -> str:
     return label
 
 
-def write_handover(args, results: dict[str, dict]) -> int:
-    """Prints Table 2's layout and writes it as markdown, CSV and JSON where asked."""
-    from gatac_jax.training import handover_eval
-
-    header, rows = handover_eval.table_rows(results)
+def write_tables(args, results: dict[str, dict], title: str, header: list[str], rows: list[list[str]],
+                 csv_rows: list[list[str]]) -> None:
+    """Prints the table under `title` and writes it as markdown, `csv_rows` (a header row first) as CSV and the
+    results as JSON, where the arguments ask for them."""
     table = markdown(header, rows)
-    print(f"\nHandover ({args.variant}) on {args.objects}: {args.episodes} scenes x {args.seeds} seeds per object; "
-          f"mean ± std over seeds\n\n{table}", end="")
+    print(f"\n{title}\n\n{table}", end="")
     if args.markdown:
         args.markdown.write_text(table)
     if args.csv:
         with args.csv.open("w", newline="") as f:
-            writer = csv.writer(f)
-            writer.writerow(["metric"] + [f"{lab} {k}" for lab in results for k in ("mean", "std")])
-            for key, label, unit in handover_eval.METRICS:
-                writer.writerow([f"{label} ({unit})"] + [f"{r['metrics'][key][k]:.4f}" for r in results.values()
-                                                        for k in ("mean", "std")])
+            csv.writer(f).writerows(csv_rows)
     if args.json:
         payload = next(iter(results.values())) if len(results) == 1 else {"checkpoints": results}
         args.json.write_text(json.dumps(payload, indent=2) + "\n")
-    return 0
+
+
+def write_handover(args, results: dict[str, dict]) -> None:
+    """Table 2's layout: one row per metric, one column per checkpoint."""
+    from gatac_jax.training import handover_eval
+
+    csv_rows = [["metric"] + [f"{lab} {k}" for lab in results for k in ("mean", "std")]]
+    csv_rows += [[f"{label} ({unit})"] + [f"{r['metrics'][key][k]:.4f}" for r in results.values()
+                                          for k in ("mean", "std")] for key, label, unit in handover_eval.METRICS]
+    write_tables(args, results, f"Handover ({args.variant}) on {args.objects}: {args.episodes} scenes x "
+                 f"{args.seeds} seeds per object; mean ± std over seeds", *handover_eval.table_rows(results),
+                 csv_rows)
+
+
+def write_grasp(args, results: dict[str, dict]) -> None:
+    """Table 1's layout, one row per object and one column per checkpoint, and the bar chart."""
+    names = list(next(iter(results.values()))["objects"])
+    csv_rows = [["object"] + [f"{lab} {k}" for lab in results for k in ("success", "std")]]
+    csv_rows += [[name] + [f"{r['objects'][name][k]:.4f}" for r in results.values() for k in ("success", "std")]
+                 for name in names]
+    csv_rows.append(["mean"] + [f"{r[k]:.4f}" for r in results.values() for k in ("overall", "overall_std")])
+    write_tables(args, results, f"Success on {args.objects} ({args.episodes} episodes x {args.seeds} seeds per "
+                 "object; mean ± std over seeds)", *table_rows(results), csv_rows)
+    plot = args.plot or next((f.with_suffix(".png") for f in (args.markdown, args.csv, args.json) if f), None)
+    if plot is not None:
+        plot_success(results, plot, f"success on {args.objects}: {args.episodes} episodes x {args.seeds} seeds "
+                                    "per object")
+        print(f"bar chart: {plot}")
 
 
 def main(argv=None) -> int:
@@ -152,29 +173,9 @@ def main(argv=None) -> int:
         print(f"error: {err}", file=sys.stderr)
         return 2
     if args.benchmark == "handover":
-        return write_handover(args, results)
-    header, rows = table_rows(results)
-    table = markdown(header, rows)
-    print(f"\nSuccess on {args.objects} ({args.episodes} episodes x {args.seeds} seeds per object; mean ± std over "
-          f"seeds)\n\n{table}", end="")
-    if args.markdown:
-        args.markdown.write_text(table)
-    if args.csv:
-        with args.csv.open("w", newline="") as f:
-            writer = csv.writer(f)
-            writer.writerow(["object"] + [f"{lab} {k}" for lab in results for k in ("success", "std")])
-            for name in next(iter(results.values()))["objects"]:
-                writer.writerow([name] + [f"{r['objects'][name][k]:.4f}" for r in results.values()
-                                          for k in ("success", "std")])
-            writer.writerow(["mean"] + [f"{r[k]:.4f}" for r in results.values() for k in ("overall", "overall_std")])
-    plot = args.plot or next((f.with_suffix(".png") for f in (args.markdown, args.csv, args.json) if f), None)
-    if plot is not None:
-        plot_success(results, plot, f"success on {args.objects}: {args.episodes} episodes x {args.seeds} seeds "
-                                    "per object")
-        print(f"bar chart: {plot}")
-    if args.json:
-        payload = next(iter(results.values())) if len(results) == 1 else {"checkpoints": results}
-        args.json.write_text(json.dumps(payload, indent=2) + "\n")
+        write_handover(args, results)
+    else:
+        write_grasp(args, results)
     return 0
 
 

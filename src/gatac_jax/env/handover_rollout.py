@@ -16,7 +16,6 @@ import jax.numpy as jnp
 from gatac_jax.env import rollout
 from gatac_jax.env.grasp import State
 from gatac_jax.env.handover import HandoverEnv
-from gatac_jax.jax_setup import shard_batch
 
 # The outcome's failure flags, in Handover-Sim's order (one episode can set several).
 FAILURES = ("hand_contact", "drop", "timeout")
@@ -32,15 +31,7 @@ def run(env: HandoverEnv, states: State, keys: jax.Array, decide: rollout.Contro
     caller). keys (timeout_steps, 2), one per step (`step_keys`). Returns the final states."""
     if keys.shape[0] != env.handover.timeout_steps:
         raise ValueError(f"{keys.shape[0]} step keys for a handover of {env.handover.timeout_steps} steps")
-    batch = states.done.shape[0]
-
-    def body(state: State, key: jax.Array):
-        decision = decide(state, key)
-        next_state = jax.vmap(env.step)(state, decision.action, decision.close, decision.use_trigger)
-        return shard_batch(next_state, batch), None
-
-    states, _ = jax.lax.scan(body, shard_batch(states, batch), keys)
-    return states
+    return rollout.controlled_steps(env, states, keys, decide)[0]
 
 
 def outcome(env: HandoverEnv, states: State) -> dict[str, jax.Array]:

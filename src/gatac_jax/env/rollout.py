@@ -97,6 +97,19 @@ def run(env: GraspEnv, states: State, keys: jax.Array, decide: Controller,
         raise ValueError(f"{keys.shape[0]} step keys for a horizon of {env.config.horizon}")
 
     batch = states.done.shape[0]
+    states, records = controlled_steps(env, states, keys, decide, record)
+    if record is None or not record_tail:
+        return scripted_tail(env, states), records
+    states, tail = _scripted_steps(env, states, record)
+    last = jax.tree.map(lambda x: x[None], record(states, scripted_decision(batch), states))
+    return states, jax.tree.map(lambda *parts: jnp.concatenate(parts), records, tail, last)
+
+
+def controlled_steps(env: GraspEnv, states: State, keys: jax.Array, decide: Controller,
+                     record: Recorder | None = None) -> tuple[State, Any]:
+    """One `env.step` per key (leading axis T) of a batch of B envs, each step's inputs from `decide`, in one
+    `lax.scan` (traceable). Returns (states after the last step, the recorder's outputs (T, B, ...) or None)."""
+    batch = states.done.shape[0]
 
     def body(state: State, key: jax.Array):
         decision = decide(state, key)
@@ -105,12 +118,7 @@ def run(env: GraspEnv, states: State, keys: jax.Array, decide: Controller,
         next_state = shard_batch(next_state, batch)
         return next_state, None if record is None else record(state, decision, next_state)
 
-    states, records = jax.lax.scan(body, shard_batch(states, batch), keys)
-    if record is None or not record_tail:
-        return scripted_tail(env, states), records
-    states, tail = _scripted_steps(env, states, record)
-    last = jax.tree.map(lambda x: x[None], record(states, scripted_decision(batch), states))
-    return states, jax.tree.map(lambda *parts: jnp.concatenate(parts), records, tail, last)
+    return jax.lax.scan(body, shard_batch(states, batch), keys)
 
 
 def outcome(states: State) -> dict[str, jax.Array]:
