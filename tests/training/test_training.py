@@ -234,6 +234,7 @@ def test_evaluate_handover_prints_table_2_and_writes_it(runs, tmp_path, capsys):
     assert result["variant"] == "w/o hold" and len(result["seeds"]) == 2
     assert set(result["metrics"]) == {key for key, _, _ in handover_eval.METRICS}
     for row in result["seeds"]:
+        assert row["episodes"] == 9  # the last batch's 3 extra envs are not counted
         rates = [row[k] for k in ("success", "hand_contact", "drop", "timeout")]
         assert all(0.0 <= r <= 1.0 for r in rates)
         # Every episode ended by a success or a failure (flags can coincide), in multiples of 1/9.

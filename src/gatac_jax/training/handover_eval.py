@@ -97,7 +97,7 @@ def summarise(out: dict[str, np.ndarray], seconds_per_action: float) -> dict[str
     ok = out["success"].astype(bool)
     exec_time = float(out["exec_time"][ok].mean()) if ok.any() else float("nan")
     plan = float(out["steps"][ok].mean() * seconds_per_action) if ok.any() else float("nan")
-    return {"success": float(ok.mean()), "exec": exec_time, "plan": plan, "total": exec_time + plan,
+    return {"episodes": int(ok.size), "success": float(ok.mean()), "exec": exec_time, "plan": plan, "total": exec_time + plan,
             **{k: float(out[k].astype(bool).mean()) for k in handover_rollout.FAILURES}}
 
 
