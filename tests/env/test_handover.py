@@ -75,16 +75,20 @@ def test_the_object_rides_the_moving_hand_until_released_then_falls_and_drops(c)
     obj_pos, _ = c.object_pose(state.data)
     start = state.info["trajectory"].start_pos
     assert float(jnp.linalg.norm(grip_pos - start, axis=-1).min()) > 0.1  # it did move
-    np.testing.assert_allclose(np.asarray(obj_pos), np.asarray(grip_pos), atol=1e-5)
+    # The drive (a 5 Hz spring with the trajectory's velocity fed forward) lags the grip by ~0.5 mm mid-approach.
+    np.testing.assert_allclose(np.asarray(obj_pos), np.asarray(grip_pos), atol=2e-3)
     assert bool(state.info["held"].all()) and not bool(state.done.any())
 
-    # Nothing holds the object once it is released (the human hand does not collide with it): it falls freely.
+    # Nothing holds the object once it is released (the human hand does not collide with it): it flies on with
+    # the velocity the hand gave it and falls freely.
     released = state.replace(info=dict(state.info, held=jnp.zeros(BATCH, bool)))
+    velocity = np.asarray(state.data.qvel[:, c.env.index.object_dof:c.env.index.object_dof + 3])
+    assert float(np.linalg.norm(velocity, axis=-1).min()) > 0.02  # m/s: carried, not at rest
+    # The first physics step still has the drive that the step before it set (then released for good).
     fallen = c.step(released, jnp.zeros((BATCH, 6)))
-    fall = np.asarray(obj_pos - c.object_pose(fallen.data)[0])
-    free_fall = 0.5 * 9.81 * CONFIG.env.control_dt**2  # 0.110 m in 0.15 s
-    np.testing.assert_allclose(fall[:, 2], free_fall, rtol=0.1)
-    np.testing.assert_allclose(fall[:, :2], 0.0, atol=2e-3)
+    dt = CONFIG.env.control_dt
+    expected = np.asarray(obj_pos) + velocity * dt - np.array([0.0, 0.0, 0.5 * 9.81 * dt**2])  # 0.110 m of fall
+    np.testing.assert_allclose(np.asarray(c.object_pose(fallen.data)[0]), expected, atol=6e-3)
     landed = c.run(fallen, 3)
     assert bool(landed.info["drop"].all()) and bool(landed.done.all())
     assert not bool(landed.info["success"].any()) and not bool(landed.info["hand_contact"].any())
@@ -201,7 +205,7 @@ def _scripted_tally(c, contacts, held=True, goal=None):
     out = []
     for flags in contacts:
         env._contacts = lambda data, flags=flags: {n: jnp.asarray(n in flags) for n in names}
-        _, tally = env._tally(state.data, tally, state.info, jnp.zeros(()))
+        _, tally = env._tally(env.model(state.info["object_id"]), state.data, tally, state.info, jnp.zeros(()))
         out.append(jax.tree.map(np.asarray, tally))
     return out, state
 

@@ -12,9 +12,10 @@ Episode (phases, one 0.15 s env step each):
   RETREAT  the hand moves toward the goal point, `retreat_step` m per step, orientation held, until the end.
 
 Handover-Sim's rules, evaluated at every 5 ms physics step (`_tally`, the substep hook of `simulate_action_with`):
-  - release: while the hand holds it, the object follows the grip (its pose written each physics step, velocity
-    zero); it becomes dynamic after `release_time` of continuous contact by both finger pads, or of robot contact
-    by neither pad (Handover-Sim's "passive" counter);
+  - release: while the hand holds it, the object is driven along the grip by a force-limited spring (Handover-Sim's
+    position control of the object, `_grip_wrench`), which the fingers can push a few mm; it is released (the
+    drive stops) after `release_time` of continuous contact by both finger pads (Handover-Sim's pad box in each
+    finger's frame, `_contacts`), or of robot contact by neither pad (Handover-Sim's "passive" counter);
   - hand contact: any contact between the human hand and the robot's hand or fingers (failure);
   - drop: after the release, the object is not touching both pads and touches the table or is below its top
     (failure);
@@ -42,6 +43,14 @@ from gatac_jax.sim.object_spec import ObjectSpec
 from gatac_jax.sim.scene import TABLE_TOP_Z, build_spec, index_model
 
 RETREAT, WAIT = 2, 3  # POLICY 0 and CLOSE 1 as in GraspEnv; RETREAT takes the place of its LIFT
+# The held object's drive (`HandoverEnv._grip_wrench`): Handover-Sim drives it with force <= 50 N and torque <= 5 N m.
+GRIP_FREQUENCY = 5.0  # Hz, of the critically damped spring toward the grip pose (~1 mm lag on the approach)
+GRIP_MAX_FORCE = 50.0  # N
+GRIP_MAX_TORQUE = 5.0  # N m
+# Handover-Sim's finger-pad box in the finger link's frame (x +-0.011, y +-0.009, z 0-0.055 m; `ga_ddpg.md` §8.1).
+# In this MJCF's finger frames the inner face is y = 0 and the base z = 0 (the pad geom spans y 0-15, z 36-55 mm).
+PAD_BOX_CENTRE = np.array([0.0, 0.0, 0.0275])
+PAD_BOX_HALF = np.array([0.011, 0.009, 0.0275])
 
 
 class HandoverEnv(GraspEnv):
@@ -61,8 +70,9 @@ class HandoverEnv(GraspEnv):
         robot = [g for g in range(m.ngeom) if m.geom_bodyid[g] in self._robot_bodies()
                  and m.geom_contype[g] & human_hand.HUMAN_CONAFFINITY]
         self.robot_geoms = tuple(robot)
-        self.left_pad = tuple(g for g in robot if name(g) == "left_finger_pad")
-        self.right_pad = tuple(g for g in robot if name(g) == "right_finger_pad")
+        # Each finger's colliding geoms and its body, for Handover-Sim's finger-pad box test (`_contacts`).
+        self.fingers = tuple((tuple(g for g in robot if m.geom_bodyid[g] == int(m.body(b).id)), int(m.body(b).id))
+                             for b in ("left_finger", "right_finger"))
         self.table_geom = (int(m.geom("table").id),)
         # Per-object extents (radius, depth, height) for placing the hand's parts (`human_hand.part_offsets`).
         self.extents = jnp.asarray(np.array([human_hand.object_extents(o) for o in self.objects]), jnp.float32)
@@ -147,6 +157,8 @@ class HandoverEnv(GraspEnv):
         data = self._initial_data(q_arm, obj_pos, obj_quat).replace(mocap_pos=mocap_pos, mocap_quat=mocap_quat)
         model = self.model(object_id)
         data = mjx.forward(model, data)
+        data = data.replace(xfrc_applied=data.xfrc_applied.at[self.index.object_body].set(
+            self._grip_wrench(model, data, info, jnp.zeros(()))))
         key, k_obs = jax.random.split(key)
         zero_i, false = jnp.zeros((), jnp.int32), jnp.zeros((), bool)
         info = dict(
@@ -206,7 +218,7 @@ class HandoverEnv(GraspEnv):
         t0 = info["time_step"].astype(jnp.float32) * cfg.control_dt
         new_data, tally = control.simulate_action_with(
             model, data, idx, q_target, gripper, self.n_substeps, cfg.ramp_fraction,
-            lambda d, c, i: self._tally(d, c, info, t0 + (i + 1) * model.opt.timestep), tally)
+            lambda d, c, i: self._tally(model, d, c, info, t0 + (i + 1) * model.opt.timestep), tally)
         unstable = ~(jnp.all(jnp.isfinite(new_data.qpos)) & jnp.all(jnp.isfinite(new_data.qvel)))
         new_data = jax.tree.map(lambda new, old: jnp.where(unstable, old, new), new_data, data)
 
@@ -238,26 +250,62 @@ class HandoverEnv(GraspEnv):
         return frozen.replace(info=dict(frozen.info, policy_step=in_policy & ~state.done))
 
     def _contacts(self, data: mjx.Data) -> dict[str, jax.Array]:
-        """Which touching geom pairs the current contacts hold: () bools left_pad, right_pad (each pad on the
-        object), robot (any robot hand or finger geom on the object), human (human hand on robot) and table
-        (object on table)."""
+        """Which touching geom pairs the current contacts hold: () bools left_pad, right_pad (each finger's pad
+        region on the object, below), robot (any robot hand or finger geom on the object), human (human hand on
+        robot) and table (object on table).
+
+        A pad contact is Handover-Sim's: a contact between the object and the finger whose point lies in the box
+        |x| <= 11 mm, |y| <= 9 mm, 0 <= z <= 55 mm of the finger's frame (the inner face, base to tip), so the
+        inner face of the finger body counts as well as the pad geom (a grasp deep in the fingers touches both)."""
         contact = data._impl.contact  # the JAX impl's contact list (`mjx_notes.md` §2)
         touching = contact.dist < 0.0
         g1, g2 = contact.geom[:, 0], contact.geom[:, 1]
 
-        def between(a, b):
+        def pairs(a, b):
             a, b = jnp.asarray(a), jnp.asarray(b)
-            return jnp.any(touching & ((jnp.isin(g1, a) & jnp.isin(g2, b)) | (jnp.isin(g1, b) & jnp.isin(g2, a))))
+            return touching & ((jnp.isin(g1, a) & jnp.isin(g2, b)) | (jnp.isin(g1, b) & jnp.isin(g2, a)))
+
+        def pad(geoms, body):
+            local = (contact.pos - data.xpos[body]) @ data.xmat[body]  # (C, 3): R^T (p - x), finger frame
+            inside = jnp.all(jnp.abs(local[:, :2] - PAD_BOX_CENTRE[:2]) <= PAD_BOX_HALF[:2], axis=-1)
+            inside &= jnp.abs(local[:, 2] - PAD_BOX_CENTRE[2]) <= PAD_BOX_HALF[2]
+            return jnp.any(pairs(geoms, obj) & inside)
 
         obj = self.index.object_geoms
-        return {"left_pad": between(self.left_pad, obj), "right_pad": between(self.right_pad, obj),
-                "robot": between(self.robot_geoms, obj), "human": between(self.human_geoms, self.robot_geoms),
-                "table": between(self.table_geom, obj)}
+        (left, left_body), (right, right_body) = self.fingers
+        return {"left_pad": pad(left, left_body), "right_pad": pad(right, right_body),
+                "robot": jnp.any(pairs(self.robot_geoms, obj)),
+                "human": jnp.any(pairs(self.human_geoms, self.robot_geoms)),
+                "table": jnp.any(pairs(self.table_geom, obj))}
 
-    def _tally(self, data: mjx.Data, tally: dict[str, jax.Array], info: dict[str, Any],
+    def _grip_wrench(self, model: mjx.Model, data: mjx.Data, info: dict[str, Any], t: jax.Array) -> jax.Array:
+        """The held object's drive toward its grip pose at time t (s): the world wrench (6,) [force N, torque N m]
+        at its centre of mass for the next physics step, as Handover-Sim's position control of the object (force
+        <= 50 N, torque <= 5 N m): a critically damped spring at `GRIP_FREQUENCY` with the trajectory's velocity fed
+        forward and gravity compensated. The fingers can push it a few mm (a spring, not a weld), so a grip that is
+        off-centre centres it between the pads, as a person's hand gives."""
+        idx, dt = self.index, model.opt.timestep
+        target_pos, target_quat, _, _ = self.held_pose(info, t)
+        next_pos, next_quat, _, _ = self.held_pose(info, t + dt)
+        target_rot, next_rot = geometry.quat_wxyz_to_matrix(target_quat), geometry.quat_wxyz_to_matrix(next_quat)
+        i, j, body = idx.object_qpos, idx.object_dof, idx.object_body
+        pos, rot = data.qpos[i:i + 3], geometry.quat_wxyz_to_matrix(data.qpos[i + 3:i + 7])
+        vel, spin = data.qvel[j:j + 3], rot @ data.qvel[j + 3:j + 6]  # a free joint's angular velocity is local
+        w = 2.0 * jnp.pi * GRIP_FREQUENCY
+        mass, inertia = model.body_mass[body], jnp.mean(model.body_inertia[body])
+        accel = w * w * (target_pos - pos) + 2.0 * w * ((next_pos - target_pos) / dt - vel)
+        force = mass * (accel - model.opt.gravity)
+        alpha = (w * w * geometry.rotation_error(target_rot, rot)
+                 + 2.0 * w * (geometry.rotation_error(next_rot, target_rot) / dt - spin))
+        torque = inertia * alpha
+        clip = lambda v, limit: v * jnp.minimum(1.0, limit / jnp.maximum(jnp.linalg.norm(v), 1e-9))  # noqa: E731
+        return jnp.concatenate([clip(force, GRIP_MAX_FORCE), clip(torque, GRIP_MAX_TORQUE)])
+
+    def _tally(self, model: mjx.Model, data: mjx.Data, tally: dict[str, jax.Array], info: dict[str, Any],
                t: jax.Array) -> tuple[mjx.Data, dict[str, jax.Array]]:
         """After one physics step: updates the release, success and failure tallies from its contacts, then moves
-        the hand (and the object, while held) to their poses at time t (s) for the next physics step."""
+        the hand to its pose at time t (s) and sets the held object's drive toward its own (`_grip_wrench`; none
+        once released) for the next physics step."""
         idx, hcfg = self.index, self.handover
         c = self._contacts(data)
         both = c["left_pad"] & c["right_pad"]
@@ -276,9 +324,7 @@ class HandoverEnv(GraspEnv):
                          success=tally["success"] | (success_count >= self.success_substeps),
                          hand_contact=tally["hand_contact"] | c["human"], drop=drop)
 
-        obj_pos, obj_quat, mocap_pos, mocap_quat = self.held_pose(info, t)
-        qpos, qvel = data.qpos, data.qvel
-        i, j = idx.object_qpos, idx.object_dof
-        qpos = qpos.at[i:i + 7].set(jnp.where(held, jnp.concatenate([obj_pos, obj_quat]), qpos[i:i + 7]))
-        qvel = qvel.at[j:j + 6].set(jnp.where(held, 0.0, qvel[j:j + 6]))
-        return data.replace(qpos=qpos, qvel=qvel, mocap_pos=mocap_pos, mocap_quat=mocap_quat), new_tally
+        _, _, mocap_pos, mocap_quat = self.held_pose(info, t)
+        wrench = jnp.where(held, self._grip_wrench(model, data, info, t), 0.0)
+        xfrc = data.xfrc_applied.at[idx.object_body].set(wrench)
+        return data.replace(xfrc_applied=xfrc, mocap_pos=mocap_pos, mocap_quat=mocap_quat), new_tally
