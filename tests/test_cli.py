@@ -115,6 +115,9 @@ def _gate_main(argv):
     (train.main, ["--goal-set-margin", "0.02"], "goal-set-margin needs --dense-radius 0"),
     (evaluate.main, ["--checkpoint", "x", "--variant", "hold"], "--variant is an option of --benchmark handover"),
     (evaluate.main, ["--checkpoint", "x", "--benchmark", "handover", "--episodes", "0"], "--episodes"),
+    (evaluate.main, ["--checkpoint", "x", "--expert"], "--expert is an option of --benchmark handover"),
+    (evaluate.main, ["--benchmark", "handover"], "required: --checkpoint (or --expert)"),
+    (evaluate.main, [], "required: --checkpoint"),
     (evaluate.main, ["--checkpoint", "x", "--scale", "inf"], "--scale must be a positive finite number"),
     (evaluate.main, ["--checkpoint", "x", "--scale", "nan"], "--scale must be a positive finite number"),
     # --camera 5 makes the old code stop at once (exit 2 without SystemExit) instead of running the gate.

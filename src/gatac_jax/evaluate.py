@@ -12,12 +12,14 @@ is given, as a .png of the same name).
 Handover-Sim's rules; --variant hold waits 3 s first, wo-hold does not) for --episodes scenes per object (default
 144) under each seed, and prints the seed's Table 2 layout: one row per metric (success, mean accumulated exec /
 plan / total time over the successes, each failure), one column per checkpoint, mean +- std over the seeds.
+`--expert` adds Table 2's reference column: the expert adapted to the handover (`expert/handover.py`).
 """
 
 from __future__ import annotations
 
 import argparse
 import csv
+import dataclasses
 import json
 import math
 import sys
@@ -35,8 +37,11 @@ EPISODES = {"grasp": 30, "handover": 144}  # default --episodes per object and s
 def parse_args(argv):
     p = ArgumentParser(prog="python -m gatac_jax.evaluate", description=__doc__,
                        formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--checkpoint", nargs="+", required=True, type=Path, metavar="RUN_DIR",
+    p.add_argument("--checkpoint", nargs="+", default=[], type=Path, metavar="RUN_DIR",
                    help="run folders written by train (their checkpoints/ subfolder)")
+    p.add_argument("--expert", action="store_true",
+                   help="handover only: add the expert's reference column (expert/handover.py), in the scene of the "
+                        "first checkpoint's camera and horizon (the defaults' without one)")
     p.add_argument("--step", type=int, help="checkpoint iteration to load (default: the latest of each run)")
     p.add_argument("--objects", default="ycb", help="ycb (default), train, a mesh file / folder (needs --scale), or a "
                                                   "comma-separated list of these")
@@ -60,8 +65,12 @@ def parse_args(argv):
                    help="write a bar chart per object with 95 %% intervals (default: beside the first table file, "
                         ".png)")
     args = p.parse_args(argv)
-    if args.variant is not None and args.benchmark != "handover":
-        p.error("--variant is an option of --benchmark handover")
+    for name in ("variant", "expert"):
+        if getattr(args, name) not in (None, False) and args.benchmark != "handover":
+            p.error(f"--{name} is an option of --benchmark handover")
+    if not args.checkpoint and not args.expert:
+        p.error("the following arguments are required: --checkpoint" + (" (or --expert)" * (args.benchmark ==
+                                                                                           "handover")))
     args.variant = args.variant or "hold"
     if args.episodes is None:
         args.episodes = EPISODES[args.benchmark]
@@ -151,12 +160,21 @@ def main(argv=None) -> int:
     from gatac_jax.objects.mesh_import import MeshImportError
     from gatac_jax.training import handover_eval
     from gatac_jax.training.checkpoint import CheckpointError, load_config
+    from gatac_jax.training.config import TrainConfig
 
     try:
         objects = library.object_set(args.objects, args.scale)
         for run_dir in args.checkpoint:  # every run has the checkpoint asked for, before minutes of evaluation
             load_config(run_dir, args.step)
         results: dict[str, dict] = {}
+        if args.expert:
+            config = load_config(args.checkpoint[0], args.step)[0] if args.checkpoint else TrainConfig()
+            if args.num_envs is not None:
+                config = dataclasses.replace(config, num_envs=args.num_envs)
+            results["expert"] = handover_eval.evaluate_expert(config, library.load(args.objects, args.scale),
+                                                              args.episodes, args.seeds, args.variant == "hold")
+            m = results["expert"]["metrics"]["success"]
+            print(f"expert: success {m['mean']:.3f} ± {m['std']:.3f}", flush=True)
         for run_dir in args.checkpoint:
             label = _label(run_dir, set(results))
             if args.benchmark == "handover":

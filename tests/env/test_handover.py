@@ -13,6 +13,9 @@ from gatac_jax.config import EnvConfig, HandoverConfig
 from gatac_jax.env import handover_rollout, rollout
 from gatac_jax.env.grasp import POLICY
 from gatac_jax.env.handover import RETREAT, WAIT, HandoverEnv
+from gatac_jax.expert import handover as handover_expert
+from gatac_jax.expert.policy import Expert, ExpertConfig
+from gatac_jax.objects.grasps import sample_grasps
 from gatac_jax.sim import control, human_hand, object_spec
 from gatac_jax.sim.camera import CameraConfig
 from gatac_jax.sim.gripper import TCP_OFFSET
@@ -124,6 +127,51 @@ def test_a_scripted_grasp_on_a_static_hold_is_released_by_the_pads_and_succeeds(
     hand_pos, hand_rot = c.hand_pose(state.data)
     tcp = hand_pos + TCP_OFFSET * hand_rot[:, :, 2]
     assert float(jnp.linalg.norm(end - tcp, axis=-1).max()) < 0.03
+
+
+def test_an_off_centre_grip_is_centred_by_the_fingers_then_released(c):
+    # The top-down grasp 1 cm off the box's axis along the finger travel: one finger meets the box first. The held
+    # object gives (a force-limited spring, not a weld), so the coupled fingers push it between them and both pads
+    # hold it for the 0.1 s that releases it (a kinematic object left one pad chattering and was never released).
+    state = c.static_hold(c.start(1))  # the scene of the centred scripted grasp above
+    grasp_pos, grasp_rot = top_down_grasp(c, state)
+    grasp_pos = grasp_pos + 0.01 * grasp_rot[:, :, 1]
+    state = c.with_hand_pose(state, *jax.vmap(oracle.standoff_pose)(grasp_pos, grasp_rot))
+    assert bool(state.info["reset_ok"].all())
+    state = c.run(state, CONFIG.env.horizon,
+                  lambda s: jax.vmap(oracle.oracle_action)(*c.hand_pose(s.data), grasp_pos, grasp_rot))
+    before, _ = c.object_pose(state.data)
+    state = c.run(state, c.env.close_steps)
+    assert not bool(state.info["held"].any()), "the pads never released the object"
+    assert not bool(state.done.any())
+    after, _ = c.object_pose(state.data)
+    # Pushed toward the hand's axis along the finger travel, by about the offset.
+    shift = jnp.einsum("bi,bi->b", after - before, grasp_rot[:, :, 1])
+    assert float(shift.min()) > 0.004 and float(shift.max()) < 0.016, np.asarray(shift)
+
+
+def test_a_pad_contact_is_one_inside_handover_sims_box_of_either_finger(c):
+    # One contact between the left finger's body geom and the object, placed in the finger's frame: on its inner
+    # face (inside the box: a pad contact), then 1.2 cm out from it (outside: robot contact only).
+    state = jax.tree.map(lambda x: x[0], c.static_hold(c.start(4)))
+    data = state.data
+    (left_geoms, left_body), _ = c.env.fingers
+    finger_box = next(g for g in left_geoms if c.env.mj_model.geom(g).name == "left_finger_body")
+    contact = data._impl.contact
+    rot, origin = data.xmat[left_body], data.xpos[left_body]
+
+    def flags(local_point):
+        pos = contact.pos.at[0].set(origin + rot @ jnp.asarray(local_point))
+        geom = contact.geom.at[0].set(jnp.array([finger_box, c.env.index.object_geoms[0]]))
+        one = contact.replace(pos=pos, geom=geom, dist=jnp.full_like(contact.dist, 1.0).at[0].set(-1e-3))
+        return {k: bool(v) for k, v in c.env._contacts(data.replace(_impl=data._impl.replace(contact=one))).items()}
+
+    inner = flags([0.0, 0.004, 0.02])
+    assert inner["left_pad"] and inner["robot"] and not inner["right_pad"]
+    outer = flags([0.0, 0.016, 0.02])
+    assert not outer["left_pad"] and outer["robot"]
+    beyond_tip = flags([0.0, 0.0, 0.06])
+    assert not beyond_tip["left_pad"] and beyond_tip["robot"]
 
 
 def test_touching_the_human_hand_ends_the_episode_as_hand_contact(c):
@@ -287,3 +335,63 @@ def test_the_hold_variant_waits_at_the_initial_joints_whatever_the_action(c):
     moved, _ = c.hand_pose(state.data)
     assert float(jnp.linalg.norm(moved - pos, axis=-1).min()) > 0.02
     assert int(state.info["step"].min()) == 1
+
+
+@pytest.fixture(scope="module")
+def expert(c):
+    """The handover expert on the test box's grasp set; 3 approach steps, so that it arrives within the 4 policy
+    steps of the test scene from its standoff."""
+    poses = sample_grasps(object_spec.TEST_BOX).poses.astype(np.float32)
+    return handover_expert.HandoverExpert(c.env, poses[None], np.ones((1, len(poses)), bool),
+                                          ExpertConfig(approach_steps=3))
+
+
+def test_the_expert_counts_a_grasp_through_the_human_fingers_as_not_clear_and_one_from_above_as_clear(c, expert):
+    state = c.static_hold(c.start(1))  # grip yaw 0: the human fingers on the object's +x side
+    top_pos, top_rot = top_down_grasp(c, state)
+    obj_pos, _ = c.object_pose(state.data)
+    # From the person's side: approach -x, fingers along y, the TCP at the object's centre.
+    side_rot = jnp.tile(jnp.array([[0.0, 0.0, -1.0], [0.0, 1.0, 0.0], [1.0, 0.0, 0.0]]), (BATCH, 1, 1))
+    side_pos = obj_pos + jnp.array([TCP_OFFSET, 0.0, 0.0])
+    assert np.allclose(np.linalg.det(np.asarray(side_rot)), 1.0)
+    clearance = jax.jit(jax.vmap(lambda s, r, p: expert.hand_clearance(s, r[None], p[None])[0]))
+    assert float(clearance(state, side_rot, side_pos).max()) < 0.0
+    assert float(clearance(state, top_rot, top_pos).min()) > handover_expert.HAND_MARGIN
+
+
+def test_the_expert_chooses_where_the_object_will_be_held_a_grasp_clear_of_the_human_hand(c, expert):
+    tabletop = Expert(c.env, np.asarray(expert.grasp_poses), np.asarray(expert.grasp_valid), expert.config)
+    hold_state = jax.jit(jax.vmap(lambda s: handover_expert.hold_state(c.env, s)))
+    choose_at_hold = jax.jit(jax.vmap(expert.choose_at_hold))
+    choose_anywhere = jax.jit(jax.vmap(tabletop.choose))
+    clearance = jax.jit(jax.vmap(lambda s: expert.hand_clearance(s, *expert.world_grasps(s))))
+    refused = 0
+    for seed in range(6):
+        state = c.start(10 + seed)  # the hand at the start of its approach, ~0.4 m from the hold
+        hold = hold_state(state)
+        held_at, _ = c.object_pose(hold.data)
+        np.testing.assert_allclose(np.asarray(held_at), np.asarray(state.info["trajectory"].hold_pos), atol=1e-5)
+        clear = np.asarray(clearance(hold)) > handover_expert.HAND_MARGIN  # (B, G)
+        rows = np.arange(BATCH)
+        # A clear grasp wherever there is one (a scene with none falls back to the whole set) ...
+        np.testing.assert_array_equal(clear[rows, np.asarray(choose_at_hold(state))], clear.any(axis=1))
+        # ... where the tabletop expert, choosing by distance alone, would reach through the human hand.
+        refused += int((clear.any(axis=1) & ~clear[rows, np.asarray(choose_anywhere(hold))]).sum())
+    assert refused > 0
+
+
+def test_the_expert_grasps_the_held_object_and_hands_it_over(c, expert):
+    state = c.static_hold(c.start(1))
+    grasp = jax.jit(jax.vmap(expert.choose_at_hold))(state)
+    rot, pos = jax.vmap(expert.world_grasps)(state, grasp)
+    state = c.with_hand_pose(state, pos - expert.config.standoff * rot[:, :, 2], rot)
+    assert bool(state.info["reset_ok"].all())
+    act = jax.jit(jax.vmap(expert.act))
+    step = jax.jit(jax.vmap(c.env.step))
+    closed_at_grasp = np.zeros(BATCH, bool)
+    for _ in range(CONFIG.env.horizon + c.env.close_steps + 12):
+        action, _, at_grasp = act(state, grasp)
+        closed_at_grasp |= np.asarray(at_grasp & (state.info["phase"] == POLICY))
+        state = step(state, action, at_grasp, jnp.zeros(BATCH, bool))
+    assert closed_at_grasp.all()
+    assert bool(state.info["success"].all()), {k: np.asarray(state.info[k]) for k in handover_rollout.FAILURES}

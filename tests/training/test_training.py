@@ -222,15 +222,23 @@ def test_a_run_that_turns_non_finite_stops_before_saving_it(tmp_path, capsys):
 
 
 def test_evaluate_handover_prints_table_2_and_writes_it(runs, tmp_path, capsys):
-    """`evaluate --benchmark handover`: the trained checkpoint acts in the handover scene unchanged; 9 scenes per
-    seed (one per YCB proxy) in batches of 4, so the last batch's extra envs are dropped."""
+    """`evaluate --benchmark handover --expert`: the trained checkpoint acts in the handover scene unchanged, beside
+    the expert's reference column; 9 scenes per seed (one per YCB proxy) in batches of 4, so the last batch's extra
+    envs are dropped."""
     out_json, out_md, out_csv = tmp_path / "t2.json", tmp_path / "t2.md", tmp_path / "t2.csv"
     argv = ["--benchmark", "handover", "--checkpoint", str(runs["straight"]), "--episodes", "1", "--seeds", "2",
-            "--variant", "wo-hold", "--json", str(out_json), "--markdown", str(out_md), "--csv", str(out_csv)]
+            "--variant", "wo-hold", "--expert", "--json", str(out_json), "--markdown", str(out_md),
+            "--csv", str(out_csv)]
     assert evaluate.main(argv) == 0
     printed = capsys.readouterr().out
     assert "Handover (wo-hold) on ycb: 1 scenes x 2 seeds" in printed and "failure: hand contact (%)" in printed
-    result = json.loads(out_json.read_text())
+    results = json.loads(out_json.read_text())["checkpoints"]
+    assert list(results) == ["expert", "straight"]
+    expert = results["expert"]
+    assert expert["algo"] == "expert" and expert["seconds_per_episode"] > 0.0 and len(expert["seeds"]) == 2
+    assert all(row["episodes"] == 9 for row in expert["seeds"])
+    result = results["straight"]
+    assert result["seconds_per_episode"] == 0.0
     assert result["variant"] == "w/o hold" and len(result["seeds"]) == 2
     assert set(result["metrics"]) == {key for key, _, _ in handover_eval.METRICS}
     for row in result["seeds"]:
@@ -242,5 +250,5 @@ def test_evaluate_handover_prints_table_2_and_writes_it(runs, tmp_path, capsys):
         assert all(abs(9 * r - round(9 * r)) < 1e-6 for r in rates)
     assert len(result["objects"]) == 9 and {o["episodes"] for o in result["objects"].values()} == {2}
     lines = out_md.read_text().splitlines()
-    assert len(lines) == 2 + len(handover_eval.METRICS) and "straight" in lines[0]
+    assert len(lines) == 2 + len(handover_eval.METRICS) and "| expert | straight |" in lines[0]
     assert len(out_csv.read_text().splitlines()) == 1 + len(handover_eval.METRICS)

@@ -142,6 +142,12 @@ class Expert:
             local = local[grasp_id]
         return obj_rot @ local[..., :3, :3], obj_pos + local[..., :3, 3] @ obj_rot.T
 
+    def usable_grasps(self, state, rots: jax.Array, poss: jax.Array) -> jax.Array:
+        """(G,) bool: which of the env's grasps (world rotations (G, 3, 3), positions (G, 3)) `choose` may pick:
+        the object's grasp set; a scene with more obstacles than the table narrows it (`HandoverExpert`)."""
+        del rots, poss
+        return self.grasp_valid[state.info["object_id"]]
+
     def _hand_to_grasps(self, state):
         """The object's grasps in the world (rotations (G, 3, 3), positions (G, 3)), the hand pose (pos (3,),
         rot (3, 3)) and the hand-point distance (G,) m from the hand to each grasp."""
@@ -158,7 +164,7 @@ class Expert:
         frame (the learner's prediction): with `config.follow_margin` > 0, the choice among the near-nearest."""
         cfg, env = self.config, self.env
         rots, poss, hand_pos, hand_rot, cost = self._hand_to_grasps(state)
-        valid = self.grasp_valid[state.info["object_id"]]
+        valid = self.usable_grasps(state, rots, poss)
         order = None
         if candidates is not None and candidates < cost.shape[0]:
             order = jnp.argsort(cost + 1e3 * ~valid)[:candidates]  # 1e3 m: padding and invalid grasps last

@@ -59,6 +59,20 @@ def hand_points_inside(points_hand: np.ndarray, margin: float = COLLISION_MARGIN
     return in_box | in_palm
 
 
+def hand_samples() -> tuple[np.ndarray, np.ndarray]:
+    """Points (N, 3) in the hand frame that stand for the open hand's collision geometry, and each one's radius
+    (N,) m: a 3 x 3 x 3 grid over each finger and pad box (radius 0) and 7 points along the palm capsule's segment
+    (its radius). Every point of the hand lies within 11 mm of a box sample (half a grid cell's diagonal) or within
+    the radius of a palm sample, so samples at least `radius + d` from an obstacle keep the whole hand at least d -
+    11 mm from it: a clearance test against geometry that is not sampled densely (the human hand)."""
+    centres, halves = _hand_boxes()
+    grid = np.array(np.meshgrid([-1, 0, 1], [-1, 0, 1], [-1, 0, 1])).reshape(3, -1).T
+    boxes = (centres[:, None, :] + grid[None] * halves[:, None, :]).reshape(-1, 3)
+    c, half, r = PALM_CAPSULE
+    palm = c + np.linspace(-half, half, 7)[:, None] * np.array([0.0, 1.0, 0.0])
+    return np.concatenate([boxes, palm]), np.concatenate([np.zeros(len(boxes)), np.full(len(palm), r)])
+
+
 def hand_corner_points() -> np.ndarray:
     """(M, 3) hand-frame points bounding the open hand from below in any orientation (box corners, capsule caps)."""
     centres, halves = _hand_boxes()

@@ -145,3 +145,20 @@ def geoms(model: mujoco.MjModel) -> tuple[int, ...]:
     """Geom ids of the hand's parts."""
     ids = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, name) for name in (PALM_BODY, FINGERS_BODY)]
     return tuple(int(g) for g in np.flatnonzero(np.isin(model.geom_bodyid, ids)))
+
+
+def signed_distance(points: jax.Array, pos: jax.Array, yaw: jax.Array, offsets: jax.Array) -> jax.Array:
+    """Signed distance (N,) m from world points (N, 3) to the hand's parts (< 0 inside), for grip pose (pos (3,),
+    yaw ()) and `part_offsets` (2, 3): the palm box and the three upright finger capsules, as `add_to_spec` builds
+    them."""
+    c, s = jnp.cos(yaw), jnp.sin(yaw)
+    rot = jnp.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    local = (points - pos) @ rot  # grip frame
+    q = jnp.abs(local - offsets[0]) - jnp.asarray(PALM_HALF)
+    palm = jnp.linalg.norm(jnp.maximum(q, 0.0), axis=-1) + jnp.minimum(jnp.max(q, axis=-1), 0.0)
+    centres = offsets[1] + jnp.array([[0.0, y, 0.0] for y in (-FINGER_SPACING, 0.0, FINGER_SPACING)])  # (3, 3)
+    rel = local[:, None, :] - centres  # (N, 3, 3)
+    along = jnp.clip(rel[..., 2], -FINGER_HALF_LENGTH, FINGER_HALF_LENGTH)
+    axis_point = jnp.stack([jnp.zeros_like(along), jnp.zeros_like(along), along], axis=-1)
+    fingers = jnp.min(jnp.linalg.norm(rel - axis_point, axis=-1), axis=-1) - FINGER_RADIUS
+    return jnp.minimum(palm, fingers)
