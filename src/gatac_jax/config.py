@@ -112,6 +112,10 @@ class HandoverConfig:
     approach_time: tuple[float, float] = (1.5, 2.5)  # s of the minimum-jerk move
     sway_amplitude: tuple[float, float, float, float] = (0.01, 0.01, 0.008, 0.05)  # m (x, y, z), rad (yaw)
     sway_frequency: tuple[float, float] = (0.2, 0.5)  # Hz, per axis
+    # Training in the scene (`TrainConfig.scene`): the person already holds the object out at its hold pose from the
+    # first step (no approach), so that a policy phase starting at step 0 sees what the "hold" variant's policy sees
+    # after its wait.
+    start_held: bool = False
 
     def __post_init__(self):
         for name in ("wait_time", "close_time", "release_time", "success_time"):

@@ -87,6 +87,9 @@ def main(argv: list[str] | None = None) -> int:
                          f"(checkpoint != now): {'; '.join(diffs)}")
     elif checkpoint.latest_step(run_dir) is not None:
         return _fail(f"{run_dir} already holds checkpoints: pass --resume to continue it, or another --out")
+    elif config.init_from is not None and checkpoint.latest_step(config.init_from) is None:
+        # Here, not after the minutes of building the trainer (a mismatch of the networks is found there)
+        return _fail(f"--init-from: no checkpoint in {checkpoint.checkpoint_dir(config.init_from)}")
     try:
         return train_members([Member(config, run_dir)], resume=args.resume, profile=args.profile,
                              show_progress=not args.no_progress)

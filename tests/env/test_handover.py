@@ -315,6 +315,28 @@ def test_the_hand_moves_smoothly_from_start_to_hold_then_sways_about_it_from_zer
     assert np.abs(np.asarray(yaw[arrive:]) - 0.1).max() <= 2 * 0.05 + 1e-6
 
 
+def test_a_training_scene_holds_the_object_out_from_the_start_where_the_benchmark_would_hold_it(c):
+    """`HandoverConfig.start_held` (`TrainConfig.scene` "handover"): the same draws, no approach; its policy phase
+    fits `rollout.run`'s horizon, whose tail then runs to the timeout, which a scene that waits first cannot."""
+    held = HandoverEnv(object_spec.TEST_BOX, dataclasses.replace(CONFIG, start_held=True))
+    keys = jax.random.split(jax.random.PRNGKey(3), BATCH)
+    benchmark, training = (jax.vmap(e.sample_trajectory)(keys) for e in (c.env, held))
+    np.testing.assert_array_equal(training.hold_pos, benchmark.hold_pos)
+    np.testing.assert_array_equal(training.hold_yaw, benchmark.hold_yaw)
+    np.testing.assert_array_equal(training.start_pos, benchmark.hold_pos)
+    assert np.all(np.asarray(training.approach_time) == 0.0)
+    assert np.all(np.asarray(benchmark.approach_time) >= CONFIG.approach_time[0])
+    pos, yaw = c.grip_pose(training, jnp.zeros(BATCH))
+    np.testing.assert_allclose(pos, training.hold_pos, atol=1e-6)
+    np.testing.assert_allclose(yaw, training.hold_yaw, atol=1e-6)
+    later, _ = c.grip_pose(training, jnp.full(BATCH, 2.0))  # it sways about the hold pose, never beyond 2 amplitudes
+    assert np.all(np.abs(np.asarray(later - training.hold_pos)) <= 2 * np.asarray(training.sway_amplitude[:, :3]))
+    assert held.tail_steps == CONFIG.timeout_steps - CONFIG.env.horizon
+    waiting = HandoverEnv(object_spec.TEST_BOX, dataclasses.replace(CONFIG, wait_time=3.0))
+    with pytest.raises(ValueError, match="waits first"):
+        waiting.tail_steps
+
+
 def test_the_hold_variant_waits_at_the_initial_joints_whatever_the_action(c):
     """In the wait (`wait_time`, the "hold" variant) the action is ignored and the arm holds still; the policy
     phase starts after it."""

@@ -13,6 +13,8 @@ import numpy as np
 import pytest
 
 from gatac_jax import evaluate, train
+from gatac_jax.env.handover import HandoverEnv
+from gatac_jax.expert.handover import HandoverExpert
 from gatac_jax.training import checkpoint, evaluation, handover_eval, loop
 from gatac_jax.training.config import TrainConfig
 from gatac_jax.training.trainer import init_carry, run_key, schedule_key
@@ -252,3 +254,39 @@ def test_evaluate_handover_prints_table_2_and_writes_it(runs, tmp_path, capsys):
     lines = out_md.read_text().splitlines()
     assert len(lines) == 2 + len(handover_eval.METRICS) and "| expert | straight |" in lines[0]
     assert len(out_csv.read_text().splitlines()) == 1 + len(handover_eval.METRICS)
+
+
+def test_fine_tuning_in_the_handover_scene_starts_from_the_runs_networks(runs, tmp_path):
+    """`--scene handover --init-from RUN`: the handover scene's episodes with its expert, the run's networks and
+    targets as the start (fresh optimiser states and update count), and the periodic evaluation on the handover."""
+    out = tmp_path / "handover"
+    argv = TINY + ["--scene", "handover", "--init-from", str(runs["straight"]), "--updates", "4",
+                   "--checkpoint-every", "1", "--out", str(out)]
+    assert train.main(argv) == 0
+    table = rows(out)
+    assert [int(r["iteration"]) for r in table] == [1, 2] and all(float(r["transitions"]) > 0 for r in table)
+    assert table[-1]["eval/success"] != ""
+    source_config, _, source_step = checkpoint.load_config(runs["straight"])
+    source = checkpoint.restore_carry(runs["straight"], init_carry(source_config), source_step)
+    config, _, _ = checkpoint.load_config(out)
+    assert config.scene == "handover" and config.init_from == str(runs["straight"])
+    trainer = loop.trainer_for(run_key(config))  # the run's own, still cached
+    assert isinstance(trainer.env, HandoverEnv) and isinstance(trainer.expert, HandoverExpert)
+    assert isinstance(trainer.evaluator, handover_eval.HandoverEvaluator)
+    names = ("actor_params", "critic_params", "actor_target", "critic_target")
+    same = lambda a, b: all(jax.tree.leaves(jax.tree.map(np.array_equal, a, b)))  # noqa: E731
+    warm_up = checkpoint.restore_carry(out, init_carry(config), 1)  # the expert-only first iteration: no update
+    assert all(same(getattr(warm_up.agent, n), getattr(source.agent, n)) for n in names)
+    assert int(warm_up.agent.step) == 0 and int(warm_up.expert_buffer.size) > 0
+    assert int(warm_up.online_buffer.size) == 0
+    tuned = checkpoint.restore_carry(out, init_carry(config), 2)
+    assert int(tuned.agent.step) == 4 and not same(tuned.agent.actor_params, source.agent.actor_params)
+
+
+def test_init_from_needs_a_run_with_a_checkpoint_and_networks_of_the_same_shapes(runs, tmp_path, capsys):
+    assert train.main(TINY + ["--init-from", str(tmp_path), "--out", str(tmp_path / "x")]) == 2
+    assert "error: --init-from: no checkpoint in" in capsys.readouterr().err
+    assert not (tmp_path / "x").exists()
+    _, other, _ = train.parse_args(TINY + ["--no-goal-conditioned", "--dense-radius", "0"])
+    with pytest.raises(checkpoint.CheckpointError, match="other layers or shapes"):
+        loop.with_networks_of(init_carry(other), runs["straight"])

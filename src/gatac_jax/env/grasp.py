@@ -91,6 +91,12 @@ class GraspEnv:
         return build_model(template)
 
     @property
+    def tail_steps(self) -> int:
+        """Env steps after the first `horizon` that an episode may still need, all scripted (the close and the
+        lift): `rollout.scripted_tail` runs them without the camera."""
+        return self.config.close_steps + self.config.lift_steps
+
+    @property
     def num_objects(self) -> int:
         return len(self.objects)
 

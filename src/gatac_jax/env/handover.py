@@ -82,6 +82,16 @@ class HandoverEnv(GraspEnv):
         self.wait_steps = config.steps(config.wait_time)
         self.close_steps = max(1, config.steps(config.close_time))
 
+    @property
+    def tail_steps(self) -> int:
+        """Env steps after the first `horizon` until the timeout (the close, the retreat, the success window), for
+        `rollout.run`'s scripted tail: training episodes (`TrainConfig.scene`). Their policy phase must fit in the
+        first `horizon` steps, so the scene must not wait (`HandoverConfig.wait_time` 0)."""
+        if self.wait_steps:
+            raise ValueError("a handover that waits first has policy steps after the horizon: rollout.run cannot "
+                             "run it (handover_rollout.run can)")
+        return max(0, self.handover.timeout_steps - self.config.horizon)
+
     def _build_scene(self, template: ObjectSpec):
         spec = build_spec(template)
         human_hand.add_to_spec(spec)
@@ -107,18 +117,24 @@ class HandoverEnv(GraspEnv):
 
     def sample_trajectory(self, key: jax.Array) -> human_hand.Trajectory:
         """One randomised hand motion: start and hold positions uniform in their boxes, a grip yaw turned by up to
-        0.2 rad on the way, approach time uniform, sway per axis of a random phase and frequency."""
+        0.2 rad on the way, approach time uniform, sway per axis of a random phase and frequency; with
+        `HandoverConfig.start_held`, no approach: held at the hold pose (with its sway) from the start."""
         cfg = self.handover
         k = jax.random.split(key, 8)
         uniform = lambda k_, lo, hi, shape=(): jax.random.uniform(k_, shape, minval=jnp.asarray(lo),  # noqa: E731
                                                                   maxval=jnp.asarray(hi))
         yaw = uniform(k[2], -cfg.grip_yaw, cfg.grip_yaw)
+        hold_pos = uniform(k[1], cfg.hold_low, cfg.hold_high, (3,))
+        start_pos, start_yaw = uniform(k[0], cfg.start_low, cfg.start_high, (3,)), yaw + uniform(k[3], -0.2, 0.2)
+        approach_time = uniform(k[4], cfg.approach_time[0], cfg.approach_time[1])
+        if cfg.start_held:  # at the hold pose from the start (the same draws, so the hold poses are the same)
+            start_pos, start_yaw, approach_time = hold_pos, yaw, jnp.zeros_like(approach_time)
         return human_hand.Trajectory(
-            start_pos=uniform(k[0], cfg.start_low, cfg.start_high, (3,)),
-            hold_pos=uniform(k[1], cfg.hold_low, cfg.hold_high, (3,)),
-            start_yaw=yaw + uniform(k[3], -0.2, 0.2),
+            start_pos=start_pos,
+            hold_pos=hold_pos,
+            start_yaw=start_yaw,
             hold_yaw=yaw,
-            approach_time=uniform(k[4], cfg.approach_time[0], cfg.approach_time[1]),
+            approach_time=approach_time,
             sway_amplitude=jnp.asarray(cfg.sway_amplitude) * uniform(k[5], 0.5, 1.0, (4,)),
             sway_frequency=uniform(k[6], cfg.sway_frequency[0], cfg.sway_frequency[1], (4,)),
             sway_phase=uniform(k[7], 0.0, 2.0 * jnp.pi, (4,)),

@@ -65,7 +65,7 @@ def _scripted_steps(env: GraspEnv, states: State, record: Recorder | None) -> tu
         next_state = step(state, decision.action)
         return next_state, None if record is None else record(state, decision, next_state)
 
-    return jax.lax.scan(body, states, None, length=env.config.close_steps + env.config.lift_steps)
+    return jax.lax.scan(body, states, None, length=env.tail_steps)
 
 
 def scripted_tail(env: GraspEnv, states: State) -> State:
@@ -88,8 +88,8 @@ def run(env: GraspEnv, states: State, keys: jax.Array, decide: Controller,
     it; finished envs stay frozen (`GraspEnv.step`), so their later rows repeat and callers mask them with
     `info["policy_step"]` of the state after the step.
 
-    `record_tail` (videos, which show every state): the recorder also sees the L = close_steps + lift_steps
-    scripted steps after the horizon (their decision is `scripted_decision`) and, last, the final states as a
+    `record_tail` (videos, which show every state): the recorder also sees the L = `env.tail_steps` (close and
+    lift) scripted steps after the horizon (their decision is `scripted_decision`) and, last, the final states as a
     step from themselves to themselves, so the records hold every state of the episodes in order:
     (horizon + L + 1, B, ...).
     """

@@ -18,7 +18,7 @@ import dataclasses
 import math
 from typing import Any
 
-from gatac_jax.config import EnvConfig
+from gatac_jax.config import EnvConfig, HandoverConfig
 from gatac_jax.learn.agent import LR_SCHEDULES, AgentConfig
 from gatac_jax.learn.augment import MODES as AUGMENT_MODES
 from gatac_jax.learn.losses import ALGOS, Hyper, LossConfig
@@ -28,6 +28,12 @@ from gatac_jax.learn.replay import LAYOUTS as REPLAY_LAYOUTS
 from gatac_jax.sim.camera import parse_camera
 
 POLICY_GOALS = ("expert", "nearest")  # TrainConfig.policy_goals
+SCENES = ("tabletop", "handover")  # TrainConfig.scene
+# Env steps a handover training episode keeps after its policy steps: the 3-step close, at most 12 retreat steps of
+# 3 cm (from the farthest hold to the goal's 0.15 m ball) and the 0.1 s success window, with a few to spare. An
+# episode not done by then counts as a timeout; the benchmark's 13 s timeout would triple the physics of a
+# training episode for steps in which nothing can change any more.
+HANDOVER_TAIL_STEPS = 20
 # The most expert-acted first steps of a policy iteration unless --expert-init-max says otherwise (bc: 0).
 EXPERT_INIT_STEPS = 15
 
@@ -86,7 +92,7 @@ FIELDS_ADDED_LATER: dict[str, Any] = {"trigger_z": [0.06, 0.11], "normalise": Fa
                                        "tau": 1e-4, "hard_update_interval": 3000,
                                        "entropy_in_target": True, "critic_init_scale": None,
                                        "lr_schedule": "ga-ddpg", "schedule_seed": None, "replay_layout": "copy",
-                                       "precision": "fp32"}
+                                       "precision": "fp32", "scene": "tabletop", "init_from": None}
 
 
 def option(default: Any, help: str, **cli: Any) -> Any:
@@ -206,6 +212,17 @@ class TrainConfig:
     # H100 in bf16 (docs/benchmarks.md).
     point_norm: bool = option(PRESETS["cpu"].point_norm, "LayerNorm in the encoders' point-wise MLPs (SA1, SA2); "
                                                          "the paper preset's default is on")
+    # Beyond the paper, which evaluates its tabletop agents on the handover without further training: the handover
+    # benchmark's scene (`env/handover.py`) for fine-tuning a tabletop run (--init-from) on it, with the handover
+    # expert (`expert/handover.py`). Its episodes start with the object already held out, so that their policy
+    # phase is the "hold" variant's; the periodic evaluation runs that variant of the benchmark.
+    scene: str = option("tabletop", "tabletop (GA-DDPG's task) or handover (the handover benchmark's scene, the "
+                                    "object held out from the first step, with the handover expert)",
+                        choices=SCENES)
+    init_from: str | None = option(None, "start from the networks of this run's latest checkpoint (parameters and "
+                                         "targets; fresh optimiser states, buffers and update count): "
+                                         "fine-tuning; the networks must have the same shapes (none: a fresh "
+                                         "initialisation)", metavar="RUN_DIR")
     objects: str = option("train", "train (procedural shapes), ycb, a mesh file / folder (needs --scale), or a "
                                    "comma-separated list of these (train,meshes/: both in one batch)")
     scale: float | None = option(None, "mesh units -> metres, for mesh paths (of --objects and --eval-objects)")
@@ -321,6 +338,7 @@ class TrainConfig:
              f"trigger-z must be MIN MAX with 0 <= MIN < MAX, got {self.trigger_z}")
         need(self.policy_goals in POLICY_GOALS,
              f"policy-goals must be one of {', '.join(POLICY_GOALS)}; got {self.policy_goals!r}")
+        need(self.scene in SCENES, f"scene must be one of {', '.join(SCENES)}; got {self.scene!r}")
         need(self.replay_layout in REPLAY_LAYOUTS,
              f"replay-layout must be one of {', '.join(REPLAY_LAYOUTS)}; got {self.replay_layout!r}")
         need(self.augment in AUGMENT_MODES, f"augment must be one of {', '.join(AUGMENT_MODES)}; got {self.augment!r}")
@@ -371,6 +389,12 @@ class TrainConfig:
     def env_config(self) -> EnvConfig:
         return EnvConfig(horizon=self.horizon, camera=parse_camera(self.camera),
                          trigger_z_range=tuple(self.trigger_z))
+
+    def handover_config(self) -> HandoverConfig:
+        """The training episodes' handover scene (`scene` "handover"): the robot and camera of `env_config`, the
+        object held out from the start, no wait, and `HANDOVER_TAIL_STEPS` after the policy's steps."""
+        return HandoverConfig(env=self.env_config(), start_held=True,
+                              timeout=(self.horizon + HANDOVER_TAIL_STEPS) * self.env_config().control_dt)
 
     def agent_config(self) -> AgentConfig:
         return AgentConfig(preset=self.preset, loss=LossConfig(algo=self.algo, aux_symmetric=self.aux_symmetric,

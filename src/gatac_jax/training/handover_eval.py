@@ -94,6 +94,12 @@ class HandoverEvaluator:
             parts.append(dict({k: np.asarray(v)[:n] for k, v in out.items()}, object=ids[:n]))
         return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
 
+    def success_per_object(self, actor_params, episodes_per_object: int, seed: int) -> np.ndarray:
+        """(K,) success rate per object of `run`: the periodic evaluation of a run trained in the handover scene
+        (`TrainConfig.scene`)."""
+        out = self.run(actor_params, episodes_per_object, seed)
+        return np.array([out["success"][out["object"] == i].mean() for i in range(self.env.num_objects)])
+
     def plan_seconds(self, actor_params, repeats: int = 20) -> tuple[float, float]:
         """Median wall times (s) of compiled calls on one env: (one decision, i.e. the plan time of a policy step;
         the once-per-episode plan: the expert's grasp choice, 0 for a policy)."""

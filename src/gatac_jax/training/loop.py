@@ -76,6 +76,36 @@ def _restore(members: list[Member], fresh: list[Any]) -> tuple[list[Any], list[d
     return carries, progress, step
 
 
+def with_networks_of(carry: Any, run_dir: Path) -> Any:
+    """`carry` (a fresh one) with the networks of `run_dir`'s latest checkpoint (`TrainConfig.init_from`): the
+    actor's and critic's parameters and their targets. The optimiser states, the update count (so the learning-rate
+    schedule starts again), the buffers and the key stay `carry`'s. Raises CheckpointError when the run cannot be
+    read or its networks have other shapes than `carry`'s."""
+    import jax
+    import jax.numpy as jnp
+
+    from gatac_jax.training import checkpoint
+    from gatac_jax.training.trainer import init_carry
+
+    # Shapes alone as the template: restore_carry reads no values from it (a fresh carry would be buffers' GBs).
+    _, _, step, source = checkpoint.restore_latest(run_dir, lambda c: jax.eval_shape(lambda: init_carry(c)))
+    names = ("actor_params", "critic_params", "actor_target", "critic_target")
+    for name in names[:2]:
+        mine, theirs = getattr(carry.agent, name), getattr(source.agent, name)
+        shapes = lambda tree: jax.tree.map(lambda x: (x.shape, x.dtype), tree)  # noqa: E731
+        if jax.tree.structure(mine) != jax.tree.structure(theirs) or shapes(mine) != shapes(theirs):
+            raise checkpoint.CheckpointError(f"--init-from {run_dir}: checkpoint {step}'s {name.split('_')[0]} has "
+                                             "other layers or shapes than this config's networks")
+    # Own copies: the iteration donates its carry, and one buffer cannot be donated twice.
+    networks = {n: jax.tree.map(lambda x: jnp.array(x, copy=True), getattr(source.agent, n)) for n in names}
+    carry = dataclasses.replace(carry, agent=dataclasses.replace(carry.agent, **networks))
+    if carry.actor_average is not None:
+        carry = dataclasses.replace(carry, actor_average=jax.tree.map(lambda x: jnp.array(x, copy=True),
+                                                                      networks["actor_params"]))
+    log.info("networks from %s, checkpoint %d", run_dir, step)
+    return carry
+
+
 @functools.lru_cache(maxsize=2)
 def trainer_for(config: TrainConfig):
     """The Trainer of `config` (objects loaded, programs jitted), one per config in a process: runs that differ
@@ -134,6 +164,9 @@ def train_members(members: list[Member], *, resume: bool = False, profile: Path 
     start, progress_records = 0, [{} for _ in members]
     if resume:
         carries, progress_records, start = _restore(members, carries)
+    else:
+        carries = [c if m.config.init_from is None else with_networks_of(c, Path(m.config.init_from))
+                   for c, m in zip(carries, members)]
     for m in members:
         _write_config(m)
     config = configs[0]  # what the members share
@@ -148,7 +181,7 @@ def train_members(members: list[Member], *, resume: bool = False, profile: Path 
              "%d iterations (%d updates), out %s%s",
              config.algo + (f" q={config.q:g}" if config.algo == "tac" and len(members) == 1 else ""),
              jax.devices()[0].device_kind, trainer.env.num_objects, config.num_envs,
-             trainer.env.config.steps_per_episode, config.updates_per_iteration, total, config.updates, names, way)
+             trainer.env.config.horizon + trainer.env.tail_steps, config.updates_per_iteration, total, config.updates, names, way)
     if trainer.without_grasps:
         log.warning("training leaves out %d of the %d objects of %s: they have no collision-free grasp (%s%s)",
                     len(trainer.without_grasps), trainer.env.num_objects + len(trainer.without_grasps),
@@ -212,10 +245,9 @@ def train_members(members: list[Member], *, resume: bool = False, profile: Path 
                                "time/updates_per_s": updates / dt})
                 if evaluating:
                     t_eval = time.perf_counter()
-                    ev = trainer.evaluator.run(carry_of(carries, i).agent.actor_params, eval_per_object,
-                                               seed=m.config.seed + 10_000)
-                    values.update({"eval/success": float(np.mean(ev["success"])),
-                                   "eval/std": float(np.std(ev["success"])),
+                    ev = trainer.evaluator.success_per_object(carry_of(carries, i).agent.actor_params,
+                                                              eval_per_object, seed=m.config.seed + 10_000)
+                    values.update({"eval/success": float(np.mean(ev)), "eval/std": float(np.std(ev)),
                                    "time/eval_s": time.perf_counter() - t_eval})
             wall += time.perf_counter() - t_it
             for log_, values in zip(logs, per_member):

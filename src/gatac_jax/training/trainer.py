@@ -30,6 +30,8 @@ import numpy as np
 
 from gatac_jax.env import rollout
 from gatac_jax.env.grasp import GraspEnv
+from gatac_jax.env.handover import HandoverEnv
+from gatac_jax.expert.handover import HandoverExpert
 from gatac_jax.expert.policy import Expert, ExpertConfig
 from gatac_jax.jax_setup import shard_batch
 from gatac_jax.learn import agent, losses, replay
@@ -113,14 +115,15 @@ def run_key(config: TrainConfig) -> TrainConfig:
     updates = config.updates if config.lr_schedule in LENGTH_DEPENDENT_SCHEDULES else 1
     placeholders = {name: TrainConfig.__dataclass_fields__[name].default for name in HYPER_FIELDS}
     return dataclasses.replace(config, updates=updates, eval_episodes=1, checkpoint_every=1, seed=0,
-                               schedule_seed=None, **placeholders)
+                               schedule_seed=None, init_from=None, **placeholders)
 
 
 def evaluator_key(config: TrainConfig) -> TrainConfig:
-    """`run_key` for a `PolicyEvaluator` alone: the policy's program reads neither the learning-rate schedule nor
-    the replay's layout."""
+    """`run_key` for a `PolicyEvaluator` alone: the policy's program reads neither the learning-rate schedule, nor
+    the replay's layout, nor the scene it was trained in."""
+    defaults = TrainConfig.__dataclass_fields__
     return dataclasses.replace(run_key(config), updates=1, lr_schedule="ga-ddpg",
-                               replay_layout=TrainConfig.__dataclass_fields__["replay_layout"].default)
+                               replay_layout=defaults["replay_layout"].default, scene=defaults["scene"].default)
 
 
 def init_carry(config: TrainConfig) -> Carry:
@@ -296,6 +299,10 @@ class PolicyEvaluator:
                                   self.env.num_objects * episodes_per_object, self.config.num_envs, seed)
         return {"success": out["success"], "episodes": out["episodes"]}
 
+    def success_per_object(self, actor_params, episodes_per_object: int, seed: int) -> np.ndarray:
+        """(K,) success rate per object of `run`: the training loop's periodic evaluation."""
+        return self.run(actor_params, episodes_per_object, seed)["success"]
+
 
 class Trainer:
     """Holds the env, the expert and the agent configuration of one TrainConfig, and the compiled `iteration` and
@@ -309,10 +316,19 @@ class Trainer:
         self.config = config
         self.agent_config = config.agent_config()
         self.without_grasps = library.without_grasps  # the set's objects left out: no collision-free grasp
-        self.env = GraspEnv(library.objects, config.env_config())
-        self.expert = Expert(self.env, library.grasp_poses, library.grasp_valid,
-                             ExpertConfig(follow_margin=config.expert_follow_margin))
-        self.evaluator = PolicyEvaluator(config, library.objects if eval_objects is None else eval_objects)
+        expert_config = ExpertConfig(follow_margin=config.expert_follow_margin)
+        eval_objects = library.objects if eval_objects is None else eval_objects
+        if config.scene == "handover":
+            # Imported here: handover_eval builds on this module (make_act, evaluator_key).
+            from gatac_jax.training.handover_eval import HandoverEvaluator
+
+            self.env = HandoverEnv(library.objects, config.handover_config())
+            self.expert = HandoverExpert(self.env, library.grasp_poses, library.grasp_valid, expert_config)
+            self.evaluator = HandoverEvaluator(evaluator_key(config), eval_objects, hold=True)
+        else:
+            self.env = GraspEnv(library.objects, config.env_config())
+            self.expert = Expert(self.env, library.grasp_poses, library.grasp_valid, expert_config)
+            self.evaluator = PolicyEvaluator(config, eval_objects)
         # (K, G, 6, 3) control points of every grasp in its object's frame, for a set-valued goal target.
         self.grasp_points = losses.grasp_control_points(jnp.asarray(library.grasp_poses, jnp.float32))
         self.grasp_valid = jnp.asarray(library.grasp_valid)
