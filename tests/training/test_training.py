@@ -226,14 +226,15 @@ def test_a_run_that_turns_non_finite_stops_before_saving_it(tmp_path, capsys):
 def test_evaluate_handover_prints_table_2_and_writes_it(runs, tmp_path, capsys):
     """`evaluate --benchmark handover --expert`: the trained checkpoint acts in the handover scene unchanged, beside
     the expert's reference column; 9 scenes per seed (one per YCB proxy) in batches of 4, so the last batch's extra
-    envs are dropped."""
+    envs are dropped. The default hold variant: its program is also the periodic evaluation of the fine-tuning test
+    below, which then finds it in the persistent cache."""
     out_json, out_md, out_csv = tmp_path / "t2.json", tmp_path / "t2.md", tmp_path / "t2.csv"
     argv = ["--benchmark", "handover", "--checkpoint", str(runs["straight"]), "--episodes", "1", "--seeds", "2",
-            "--variant", "wo-hold", "--expert", "--json", str(out_json), "--markdown", str(out_md),
+            "--expert", "--json", str(out_json), "--markdown", str(out_md),
             "--csv", str(out_csv)]
     assert evaluate.main(argv) == 0
     printed = capsys.readouterr().out
-    assert "Handover (wo-hold) on ycb: 1 scenes x 2 seeds" in printed and "failure: hand contact (%)" in printed
+    assert "Handover (hold) on ycb: 1 scenes x 2 seeds" in printed and "failure: hand contact (%)" in printed
     results = json.loads(out_json.read_text())["checkpoints"]
     assert list(results) == ["expert", "straight"]
     expert = results["expert"]
@@ -241,7 +242,7 @@ def test_evaluate_handover_prints_table_2_and_writes_it(runs, tmp_path, capsys):
     assert all(row["episodes"] == 9 for row in expert["seeds"])
     result = results["straight"]
     assert result["seconds_per_episode"] == 0.0
-    assert result["variant"] == "w/o hold" and len(result["seeds"]) == 2
+    assert result["variant"] == "hold" and len(result["seeds"]) == 2
     assert set(result["metrics"]) == {key for key, _, _ in handover_eval.METRICS}
     for row in result["seeds"]:
         assert row["episodes"] == 9  # the last batch's 3 extra envs are not counted
