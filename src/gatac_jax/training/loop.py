@@ -111,10 +111,16 @@ def trainer_for(config: TrainConfig):
     """The Trainer of `config` (objects loaded, programs jitted), one per config in a process: runs that differ
     only in their length, seeds or traced hyper-parameters (a resumed run, a population, the tests) reuse its
     compiled programs instead of tracing again. Call with `run_key(config)` (`training/trainer.py`)."""
-    from gatac_jax.training.trainer import Trainer
+    from gatac_jax.training.trainer import Trainer, evaluator_key
 
     lib, eval_objects = load_objects(config)
-    return Trainer(config, lib, eval_objects)
+    evaluator = None
+    if config.scene == "handover":  # its periodic evaluation is the benchmark's hold variant
+        from gatac_jax.training.handover_eval import HandoverEvaluator
+
+        evaluator = HandoverEvaluator(evaluator_key(config), lib.objects if eval_objects is None else eval_objects,
+                                      hold=True)
+    return Trainer(config, lib, eval_objects, evaluator)
 
 
 def load_objects(config: TrainConfig):

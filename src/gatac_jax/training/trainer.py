@@ -310,25 +310,23 @@ class Trainer:
     hyper-parameters are placeholders: the run's own enter through `init_carry(config)`, `schedule_key(config)`
     and `config.hyper()`."""
 
-    def __init__(self, config: TrainConfig, library, eval_objects=None):
+    def __init__(self, config: TrainConfig, library, eval_objects=None, evaluator=None):
         """library: `objects.library.ObjectLibrary` (objects + grasp sets) to train on; eval_objects: ObjectSpecs
-        for `evaluator` (default: the training objects)."""
+        for `evaluator` (default: the training objects); evaluator: the periodic evaluation's, anything with
+        `env` and `success_per_object` (default: a tabletop `PolicyEvaluator` on eval_objects; `loop.trainer_for`
+        passes the handover benchmark's for the handover scene)."""
         self.config = config
         self.agent_config = config.agent_config()
         self.without_grasps = library.without_grasps  # the set's objects left out: no collision-free grasp
         expert_config = ExpertConfig(follow_margin=config.expert_follow_margin)
         eval_objects = library.objects if eval_objects is None else eval_objects
         if config.scene == "handover":
-            # Imported here: handover_eval builds on this module (make_act, evaluator_key).
-            from gatac_jax.training.handover_eval import HandoverEvaluator
-
             self.env = HandoverEnv(library.objects, config.handover_config())
             self.expert = HandoverExpert(self.env, library.grasp_poses, library.grasp_valid, expert_config)
-            self.evaluator = HandoverEvaluator(evaluator_key(config), eval_objects, hold=True)
         else:
             self.env = GraspEnv(library.objects, config.env_config())
             self.expert = Expert(self.env, library.grasp_poses, library.grasp_valid, expert_config)
-            self.evaluator = PolicyEvaluator(config, eval_objects)
+        self.evaluator = PolicyEvaluator(config, eval_objects) if evaluator is None else evaluator
         # (K, G, 6, 3) control points of every grasp in its object's frame, for a set-valued goal target.
         self.grasp_points = losses.grasp_control_points(jnp.asarray(library.grasp_poses, jnp.float32))
         self.grasp_valid = jnp.asarray(library.grasp_valid)
