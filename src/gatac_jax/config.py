@@ -82,6 +82,9 @@ class EnvConfig:
         return self.horizon + self.close_steps + self.lift_steps
 
 
+HANDOVER_POINTS = ("view", "accumulate")  # `HandoverConfig.points`
+
+
 @dataclasses.dataclass(frozen=True)
 class HandoverConfig:
     """Human-to-robot handover (Handover-Sim's rules, `ga_ddpg.md` §8) on the robot, camera and action of `env`.
@@ -116,6 +119,10 @@ class HandoverConfig:
     # first step (no approach), so that a policy phase starting at step 0 sees what the "hold" variant's policy sees
     # after its wait.
     start_held: bool = False
+    # The observation's points (`ga_ddpg.md` §8.4): "view" is Handover-Sim's, whose agent wrapper clears its
+    # accumulated points whenever a new view arrives, so each step sees the current view alone; "accumulate" keeps
+    # `GraspEnv`'s world-frame accumulation, which leaves a moving object's past points along its path.
+    points: str = "view"
 
     def __post_init__(self):
         for name in ("wait_time", "close_time", "release_time", "success_time"):
@@ -123,6 +130,8 @@ class HandoverConfig:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
         if self.timeout <= self.wait_time:
             raise ValueError(f"timeout {self.timeout} s leaves no time after the wait {self.wait_time} s")
+        if self.points not in HANDOVER_POINTS:
+            raise ValueError(f"points must be one of {', '.join(HANDOVER_POINTS)}, got {self.points!r}")
         if self.approach_time[0] < 0 or self.approach_time[1] < self.approach_time[0]:
             raise ValueError(f"approach_time must be an ordered range >= 0, got {self.approach_time}")
 

@@ -27,6 +27,7 @@ from pathlib import Path
 
 
 from gatac_jax.cli import ArgumentParser, output_file, quiet_logging
+from gatac_jax.config import HANDOVER_POINTS
 from gatac_jax.jax_setup import enable_compilation_cache
 from gatac_jax.training.evaluation import ACTORS, evaluate_run, plot_success
 
@@ -50,6 +51,9 @@ def parse_args(argv):
                    help="grasp (default): tabletop grasp and lift; handover: the human-to-robot handover scene")
     p.add_argument("--variant", choices=("hold", "wo-hold"),
                    help="handover only: hold (default) waits 3 s at the initial joints first, wo-hold does not")
+    p.add_argument("--points", choices=HANDOVER_POINTS,
+                   help="handover only: view (default, Handover-Sim's) observes the current view's points alone; "
+                        "accumulate keeps the tabletop's world-frame accumulation across steps (an ablation)")
     p.add_argument("--episodes", type=int,
                    help="episodes per object and seed (default: 30 for grasp, 144 scenes for handover)")
     p.add_argument("--seeds", type=int, default=3, help="evaluation seeds (default 3)")
@@ -65,13 +69,14 @@ def parse_args(argv):
                    help="write a bar chart per object with 95 %% intervals (default: beside the first table file, "
                         ".png)")
     args = p.parse_args(argv)
-    for name in ("variant", "expert"):
+    for name in ("variant", "expert", "points"):
         if getattr(args, name) not in (None, False) and args.benchmark != "handover":
             p.error(f"--{name} is an option of --benchmark handover")
     if not args.checkpoint and not args.expert:
         p.error("the following arguments are required: --checkpoint" + (" (or --expert)" * (args.benchmark ==
                                                                                            "handover")))
     args.variant = args.variant or "hold"
+    args.points = args.points or "view"
     if args.episodes is None:
         args.episodes = EPISODES[args.benchmark]
     for name in ("episodes", "seeds", "num_envs"):
@@ -131,8 +136,9 @@ def write_handover(args, results: dict[str, dict]) -> None:
     csv_rows = [["metric"] + [f"{lab} {k}" for lab in results for k in ("mean", "std")]]
     csv_rows += [[f"{label} ({unit})"] + [f"{r['metrics'][key][k]:.4f}" for r in results.values()
                                           for k in ("mean", "std")] for key, label, unit in handover_eval.METRICS]
-    write_tables(args, results, f"Handover ({args.variant}) on {args.objects}: {args.episodes} scenes x "
-                 f"{args.seeds} seeds per object; mean ± std over seeds", *handover_eval.table_rows(results),
+    write_tables(args, results, f"Handover ({args.variant}, points: {args.points}) on {args.objects}: "
+                 f"{args.episodes} scenes x {args.seeds} seeds per object; mean ± std over seeds",
+                 *handover_eval.table_rows(results),
                  csv_rows)
 
 
@@ -172,14 +178,16 @@ def main(argv=None) -> int:
             if args.num_envs is not None:
                 config = dataclasses.replace(config, num_envs=args.num_envs)
             results["expert"] = handover_eval.evaluate_expert(config, library.load(args.objects, args.scale),
-                                                              args.episodes, args.seeds, args.variant == "hold")
+                                                              args.episodes, args.seeds, args.variant == "hold",
+                                                              args.points)
             m = results["expert"]["metrics"]["success"]
             print(f"expert: success {m['mean']:.3f} ± {m['std']:.3f}", flush=True)
         for run_dir in args.checkpoint:
             label = _label(run_dir, set(results))
             if args.benchmark == "handover":
                 results[label] = handover_eval.evaluate_run(run_dir, args.step, objects, args.episodes, args.seeds,
-                                                            args.num_envs, args.actor, args.variant == "hold")
+                                                            args.num_envs, args.actor, args.variant == "hold",
+                                                            args.points)
                 m = results[label]["metrics"]["success"]
                 print(f"{label}: success {m['mean']:.3f} ± {m['std']:.3f}", flush=True)
             else:

@@ -16,7 +16,7 @@ from gatac_jax.env.handover import RETREAT, WAIT, HandoverEnv
 from gatac_jax.expert import handover as handover_expert
 from gatac_jax.expert.policy import Expert, ExpertConfig
 from gatac_jax.objects.grasps import sample_grasps
-from gatac_jax.sim import control, human_hand, object_spec
+from gatac_jax.sim import control, geometry, human_hand, object_spec
 from gatac_jax.sim.camera import CameraConfig
 from gatac_jax.sim.gripper import TCP_OFFSET
 from gatac_jax.sim.scene import TABLE_TOP_Z
@@ -96,6 +96,26 @@ def test_the_object_rides_the_moving_hand_until_released_then_falls_and_drops(c)
     assert bool(landed.info["drop"].all()) and bool(landed.done.all())
     assert not bool(landed.info["success"].any()) and not bool(landed.info["hand_contact"].any())
     assert float(c.object_pose(landed.data)[0][:, 2].min()) > TABLE_TOP_Z - 0.01
+
+
+def test_the_observed_points_are_the_current_view_of_the_moving_object_alone(c):
+    """Handover-Sim's observation (`HandoverConfig.points` "view"): every point lies on the object where it is now,
+    though it moved > 10 cm over the steps before; the tabletop's world-frame accumulation leaves points along its
+    path (up to 0.2 m from the object in this scene)."""
+    assert CONFIG.points == "view"
+    state = c.run(c.start(0), 14)  # 2.1 s: near the end of the approach, close enough for the 24 x 24 camera
+    start = state.info["trajectory"].start_pos
+    obj_pos, obj_quat = c.object_pose(state.data)
+    assert float(jnp.linalg.norm(obj_pos - start, axis=-1).min()) > 0.1
+    hand_pos, hand_rot = c.hand_pose(state.data)
+    world = hand_pos[:, None] + jnp.einsum("bij,bnj->bni", hand_rot, state.obs["points"])
+    local = jnp.einsum("bni,bij->bnj", world - obj_pos[:, None], jax.vmap(geometry.quat_wxyz_to_matrix)(obj_quat))
+    half = np.asarray(object_spec.TEST_BOX.parts[0].size)  # the 5 x 5 x 10 cm box: half extents
+    assert bool(state.obs["valid"].all())
+    for b in range(BATCH):
+        assert len(np.unique(np.asarray(local[b]), axis=0)) > 5  # the camera sees the object
+        distance = np.abs(np.asarray(local[b]))  # (N, 3) m from the box's centre along its axes
+        assert np.all(distance < half + 0.004), distance.max(axis=0)
 
 
 def test_a_scripted_grasp_on_a_static_hold_is_released_by_the_pads_and_succeeds(c):

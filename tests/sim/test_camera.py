@@ -101,6 +101,23 @@ def test_accumulation_keeps_a_shrinking_fraction_and_regularises_to_n():
     assert not bool(empty_ok.any()) and bool(jnp.isfinite(empty_pts).all())
 
 
+def test_a_view_with_points_replaces_the_buffer_and_one_without_keeps_it():
+    """`pointcloud.current_view`, Handover-Sim's rule: min(floor(0.95^step * cap), n) points of the new view
+    alone; an empty view leaves the last points in place."""
+    key = jax.random.PRNGKey(0)
+    old = pointcloud.accumulate(pointcloud.init_buffer(300), jnp.zeros((100, 3)), jnp.arange(100) < 90,
+                                jnp.asarray(0), key)
+    new = jax.random.normal(key, (100, 3)) + 10.0
+    for step, n, expected in ((0, 80, 50), (10, 80, 29), (10, 20, 20)):  # floor(0.95^10 * 50) = 29
+        buf = pointcloud.current_view(old, new, jnp.arange(100) < n, jnp.asarray(step), key, cap=50)
+        kept = np.asarray(buf["points"][buf["valid"]])
+        assert len(kept) == expected and np.all(kept > 5.0)  # the view's points only
+        assert all(np.any(np.all(np.isclose(p, np.asarray(new[:n]), atol=1e-6), -1)) for p in kept)
+    unchanged = pointcloud.current_view(old, new, jnp.zeros(100, bool), jnp.asarray(3), key, cap=50)
+    for name in ("points", "valid"):
+        np.testing.assert_array_equal(unchanged[name], old[name])
+
+
 def test_cage_trigger_counts_points_between_the_fingers():
     between = jnp.tile(jnp.array([[0.0, 0.01, 0.09]]), (60, 1))
     outside = jnp.tile(jnp.array([[0.05, 0.0, 0.09]]), (60, 1))

@@ -318,6 +318,12 @@ class GraspEnv:
             obs["points"], obs["valid"], cfg.trigger_min_points, cfg.trigger_z_range)
         return obs_info, obs, trigger
 
+    def _accumulate(self, cloud: dict[str, jax.Array], hits_world: jax.Array, hit: jax.Array, step: jax.Array,
+                    key: jax.Array) -> dict[str, jax.Array]:
+        """The world-frame point buffer after a view's hits (R, 3) (mask (R,)) at policy step `step`: GA-DDPG's
+        accumulation (`pointcloud.accumulate`)."""
+        return pointcloud.accumulate(cloud, hits_world, hit, step, key, self.config.point_keep_ratio)
+
     def _observe(self, model: mjx.Model, data: mjx.Data, info: dict[str, Any], key: jax.Array):
         """Casts the wrist camera, accumulates the target points and builds the observation.
 
@@ -331,8 +337,7 @@ class GraspEnv:
         else:
             hits_hand, hit = camera.capture(model, data, self.index, cfg.camera)
         pos, rot = control.hand_pose(data, self.index)
-        cloud = pointcloud.accumulate(info["cloud"], pos + hits_hand @ rot.T, hit, info["step"], k_keep,
-                                      cfg.point_keep_ratio)
+        cloud = self._accumulate(info["cloud"], pos + hits_hand @ rot.T, hit, info["step"], k_keep)
         points, valid = pointcloud.regularise(pointcloud.to_frame(cloud["points"], pos, rot), cloud["valid"],
                                               cfg.num_points, k_reg)
         remaining = jnp.maximum(cfg.horizon - info["step"], 0).astype(jnp.float32)

@@ -204,6 +204,15 @@ class HandoverEnv(GraspEnv):
         return State(data=data, obs=obs, reward=zero, done=false, info=info,
                      metrics={k: zero for k in ("success", "hand_contact", "drop", "timeout", "diverged")})
 
+    def _accumulate(self, cloud: dict[str, jax.Array], hits_world: jax.Array, hit: jax.Array, step: jax.Array,
+                    key: jax.Array) -> dict[str, jax.Array]:
+        """`GraspEnv._accumulate`, or with `HandoverConfig.points` "view" Handover-Sim's current view
+        (`pointcloud.current_view`): the object's earlier positions (its approach, its sway) leave no points."""
+        if self.handover.points == "accumulate":
+            return super()._accumulate(cloud, hits_world, hit, step, key)
+        return pointcloud.current_view(cloud, hits_world, hit, step, key, self.config.point_keep_ratio,
+                                       self.config.num_points)
+
     # ------------------------------------------------------------------- step
     def step(self, state: State, action: jax.Array, close: jax.Array | bool = False,
              use_trigger: jax.Array | bool = True, observe: bool = True) -> State:

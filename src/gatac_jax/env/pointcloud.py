@@ -5,6 +5,7 @@ to an accumulation buffer of fixed capacity (the original buffer is unbounded; h
 end). The observation re-expresses the buffer in the current hand frame and regularises it to exactly N points:
 a random subset without replacement when there are more, random-order repeats when there are fewer. All shapes
 are static; validity masks carry the counts. An empty cloud gives zeros, an all-False mask and `empty = True`.
+`current_view` is Handover-Sim's variant for a moving object: each view with points replaces the buffer.
 """
 
 from __future__ import annotations
@@ -22,6 +23,23 @@ def accumulate(buffer: dict[str, jax.Array], new_world: jax.Array, new_valid: ja
     """Prepends floor(keep_ratio^step * n) random valid points of new_world (R, 3) (mask (R,)) to the buffer."""
     count = jnp.sum(new_valid)
     keep = jnp.floor(keep_ratio ** step.astype(jnp.float32) * count).astype(jnp.int32)
+    return _prepend(buffer, new_world, new_valid, keep, key)
+
+
+def current_view(buffer: dict[str, jax.Array], new_world: jax.Array, new_valid: jax.Array, step: jax.Array,
+                 key: jax.Array, keep_ratio: float = 0.95, cap: int = 1024) -> dict[str, jax.Array]:
+    """Handover-Sim's agent wrapper (`ga_ddpg.md` §8.4), which clears its points whenever new ones arrive: a view
+    with n > 0 valid points of new_world (R, 3) (mask (R,)) replaces the buffer by min(floor(keep_ratio^step * cap),
+    n) random ones of them; a view without any keeps the buffer as it is."""
+    count = jnp.sum(new_valid)
+    keep = jnp.minimum(jnp.floor(keep_ratio ** step.astype(jnp.float32) * cap).astype(jnp.int32), count)
+    fresh = _prepend(jax.tree.map(jnp.zeros_like, buffer), new_world, new_valid, keep, key)
+    return jax.tree.map(lambda new, old: jnp.where(count > 0, new, old), fresh, buffer)
+
+
+def _prepend(buffer: dict[str, jax.Array], new_world: jax.Array, new_valid: jax.Array, keep: jax.Array,
+             key: jax.Array) -> dict[str, jax.Array]:
+    """The buffer with `keep` () random valid points of new_world (R, 3) (mask (R,)) in front, newest first."""
     priority = jnp.where(new_valid, jax.random.uniform(key, new_valid.shape), 2.0)
     order = jnp.argsort(priority)  # a random order of the valid points, invalid last
     rank = jnp.zeros_like(order).at[order].set(jnp.arange(order.shape[0]))  # one sort, not two (hot path)

@@ -40,9 +40,10 @@ METRICS = (("success", "success rate", "%"), ("exec", "mean accumulated time: ex
            ("timeout", "failure: timeout", "%"))
 
 
-def handover_config(config: TrainConfig, hold: bool) -> HandoverConfig:
-    """The handover scene for a run trained with `config`: its robot, camera and horizon; "hold" waits 3 s."""
-    return HandoverConfig(env=config.env_config(), wait_time=HOLD_WAIT if hold else 0.0)
+def handover_config(config: TrainConfig, hold: bool, points: str = "view") -> HandoverConfig:
+    """The handover scene for a run trained with `config`: its robot, camera and horizon; "hold" waits 3 s;
+    `points` is `HandoverConfig.points` (Handover-Sim's "view", or the tabletop's "accumulate")."""
+    return HandoverConfig(env=config.env_config(), wait_time=HOLD_WAIT if hold else 0.0, points=points)
 
 
 class HandoverEvaluator:
@@ -51,9 +52,9 @@ class HandoverEvaluator:
     grasp_poses (K, G, 4, 4) and grasp_valid (K, G)) of the handover expert, which ignores the parameters."""
 
     def __init__(self, config: TrainConfig, objects, hold: bool,
-                 expert_grasps: tuple[np.ndarray, np.ndarray] | None = None):
+                 expert_grasps: tuple[np.ndarray, np.ndarray] | None = None, points: str = "view"):
         self.config = config
-        self.env = HandoverEnv(tuple(objects), handover_config(config, hold))
+        self.env = HandoverEnv(tuple(objects), handover_config(config, hold, points))
         self.expert = None if expert_grasps is None else HandoverExpert(self.env, *expert_grasps)
         self._run = jax.jit(self._batch)
 
@@ -136,9 +137,9 @@ def summarise(out: dict[str, np.ndarray], seconds_per_action: float, seconds_per
 
 
 @functools.lru_cache(maxsize=4)
-def evaluator_for(config: TrainConfig, objects, hold: bool) -> HandoverEvaluator:
+def evaluator_for(config: TrainConfig, objects, hold: bool, points: str = "view") -> HandoverEvaluator:
     """One HandoverEvaluator (and its compiled program) per distinct config, object set and variant."""
-    return HandoverEvaluator(config, objects, hold)
+    return HandoverEvaluator(config, objects, hold, points=points)
 
 
 def _over_seeds(evaluator: HandoverEvaluator, params, episodes_per_object: int, seeds: int) -> dict:
@@ -160,27 +161,29 @@ def _over_seeds(evaluator: HandoverEvaluator, params, episodes_per_object: int, 
     return {"metrics": metrics, "seeds": per_seed,
             "objects": {name: {"success": float(per_object[:, i].mean()), "std": float(per_object[:, i].std()),
                                "episodes": episodes_per_object * seeds} for i, name in enumerate(evaluator.names)},
-            "variant": "hold" if evaluator.env.wait_steps > 0 else "w/o hold", "seconds_per_action": per_action,
+            "variant": "hold" if evaluator.env.wait_steps > 0 else "w/o hold", "points": evaluator.env.handover.points,
+            "seconds_per_action": per_action,
             "seconds_per_episode": per_episode}
 
 
 def evaluate_run(run_dir: Path, step: int | None, objects, episodes_per_object: int, seeds: int,
-                 num_envs: int | None, actor: str = "online", hold: bool = True) -> dict:
+                 num_envs: int | None, actor: str = "online", hold: bool = True, points: str = "view") -> dict:
     """One run's handover results (`_over_seeds`), with the run's checkpoint, step, algorithm and seed."""
     config, progress, step, carry = load_run(run_dir, step)
     if num_envs is not None:
         config = dataclasses.replace(config, num_envs=num_envs)
-    evaluator = evaluator_for(evaluator_key(config), objects, hold)
+    evaluator = evaluator_for(evaluator_key(config), objects, hold, points)
     result = _over_seeds(evaluator, actor_params(run_dir, carry, actor), episodes_per_object, seeds)
     return dict(result, checkpoint=str(run_dir), step=step, updates=progress.get("updates"), algo=config.algo,
                 q=config.q, seed=config.seed, actor=actor)
 
 
-def evaluate_expert(config: TrainConfig, library, episodes_per_object: int, seeds: int, hold: bool = True) -> dict:
+def evaluate_expert(config: TrainConfig, library, episodes_per_object: int, seeds: int, hold: bool = True,
+                    points: str = "view") -> dict:
     """The handover expert's results (`_over_seeds`) on an `ObjectLibrary`'s objects, in the scene of `config`'s
     camera and horizon, in batches of `config.num_envs`."""
     evaluator = HandoverEvaluator(evaluator_key(config), library.objects, hold,
-                                  (library.grasp_poses, library.grasp_valid))
+                                  (library.grasp_poses, library.grasp_valid), points)
     return dict(_over_seeds(evaluator, None, episodes_per_object, seeds), algo="expert")
 
 
