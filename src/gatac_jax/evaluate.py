@@ -12,7 +12,8 @@ is given, as a .png of the same name).
 Handover-Sim's rules; --variant hold waits 3 s first, wo-hold does not) for --episodes scenes per object (default
 144) under each seed, and prints the seed's Table 2 layout: one row per metric (success, mean accumulated exec /
 plan / total time over the successes, each failure), one column per checkpoint, mean +- std over the seeds.
-`--expert` adds Table 2's reference column: the expert adapted to the handover (`expert/handover.py`).
+`--expert` adds Table 2's reference column: the expert adapted to the handover (`expert/handover.py`). A time with no
+success to average over is "-" in the markdown, an empty cell in the CSV and null in the JSON.
 """
 
 from __future__ import annotations
@@ -108,6 +109,28 @@ def _label(run_dir: Path, taken: set[str]) -> str:
     return label
 
 
+def _finite_or_none(value):
+    """`value` with every non-finite float (nested in dicts, lists, tuples) replaced by None."""
+    if isinstance(value, dict):
+        return {k: _finite_or_none(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_finite_or_none(v) for v in value]
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
+
+
+def json_text(payload) -> str:
+    """`payload` as strict JSON: a non-finite float (a handover time with no success to average over) as null, since
+    json.dumps would write NaN, which strict parsers (jq, JSON.parse) reject."""
+    return json.dumps(_finite_or_none(payload), indent=2, allow_nan=False) + "\n"
+
+
+def _csv_number(value: float) -> str:
+    """A CSV cell: 4 decimals, empty for a non-finite value (as the training log leaves a missing value)."""
+    return f"{value:.4f}" if math.isfinite(value) else ""
+
+
 def write_tables(args, results: dict[str, dict], title: str, header: list[str], rows: list[list[str]],
                  csv_rows: list[list[str]]) -> None:
     """Prints the table under `title` and writes it as markdown, `csv_rows` (a header row first) as CSV and the
@@ -121,7 +144,7 @@ def write_tables(args, results: dict[str, dict], title: str, header: list[str], 
             csv.writer(f).writerows(csv_rows)
     if args.json:
         payload = next(iter(results.values())) if len(results) == 1 else {"checkpoints": results}
-        args.json.write_text(json.dumps(payload, indent=2) + "\n")
+        args.json.write_text(json_text(payload))
 
 
 def write_handover(args, results: dict[str, dict]) -> None:
@@ -129,7 +152,7 @@ def write_handover(args, results: dict[str, dict]) -> None:
     from gatac_jax.training import handover_eval
 
     csv_rows = [["metric"] + [f"{lab} {k}" for lab in results for k in ("mean", "std")]]
-    csv_rows += [[f"{label} ({unit})"] + [f"{r['metrics'][key][k]:.4f}" for r in results.values()
+    csv_rows += [[f"{label} ({unit})"] + [_csv_number(r['metrics'][key][k]) for r in results.values()
                                           for k in ("mean", "std")] for key, label, unit in handover_eval.METRICS]
     write_tables(args, results, f"Handover ({args.variant}) on {args.objects}: {args.episodes} scenes x "
                  f"{args.seeds} seeds per object; mean ± std over seeds", *handover_eval.table_rows(results),

@@ -125,9 +125,9 @@ def _median_seconds(call, repeats: int) -> float:
 
 def summarise(out: dict[str, np.ndarray], seconds_per_action: float, seconds_per_episode: float = 0.0
               ) -> dict[str, float]:
-    """Table 2's metrics of one episode set (`HandoverEvaluator.run`'s output): rates in [0, 1] over all episodes,
-    times in s over the successes (NaN without one); plan = policy steps x `seconds_per_action` +
-    `seconds_per_episode`."""
+    """Table 2's metrics of one episode set (`HandoverEvaluator.run`'s output, (E,) per field): rates in [0, 1] over
+    all episodes, times in s over the successes (NaN without one; the JSON writes null, `evaluate.json_text`); plan =
+    policy steps x `seconds_per_action` + `seconds_per_episode`."""
     ok = out["success"].astype(bool)
     exec_time = float(out["exec_time"][ok].mean()) if ok.any() else float("nan")
     plan = float(out["steps"][ok].mean() * seconds_per_action + seconds_per_episode) if ok.any() else float("nan")
@@ -141,6 +141,18 @@ def evaluator_for(config: TrainConfig, objects, hold: bool) -> HandoverEvaluator
     return HandoverEvaluator(config, objects, hold)
 
 
+def metrics_over_seeds(per_seed: list[dict[str, float]]) -> dict[str, dict[str, float]]:
+    """Each metric's mean and std over the seeds' `summarise` rows ({key: {"mean", "std"}}); a time over the seeds
+    that had a success, NaN where none had one."""
+    metrics = {}
+    for key, _, _ in METRICS:
+        values = np.array([row[key] for row in per_seed])
+        values = values[np.isfinite(values)]
+        metrics[key] = {"mean": float(values.mean()) if values.size else float("nan"),
+                        "std": float(values.std()) if values.size else float("nan")}
+    return metrics
+
+
 def _over_seeds(evaluator: HandoverEvaluator, params, episodes_per_object: int, seeds: int) -> dict:
     """Per seed the metrics (`summarise`) and the success per object; then each metric's mean and std over the
     seeds (`metrics`: {key: {"mean", "std"}}), the times over the seeds that had a success."""
@@ -150,14 +162,8 @@ def _over_seeds(evaluator: HandoverEvaluator, params, episodes_per_object: int, 
         out = evaluator.run(params, episodes_per_object, EVAL_SEED_BASE + s)
         per_seed.append(summarise(out, per_action, per_episode))
         per_object.append([float(out["success"][out["object"] == i].mean()) for i in range(len(evaluator.names))])
-    metrics = {}
-    for key, _, _ in METRICS:
-        values = np.array([row[key] for row in per_seed])
-        values = values[np.isfinite(values)]
-        metrics[key] = {"mean": float(values.mean()) if values.size else float("nan"),
-                        "std": float(values.std()) if values.size else float("nan")}
     per_object = np.array(per_object)  # (seeds, K)
-    return {"metrics": metrics, "seeds": per_seed,
+    return {"metrics": metrics_over_seeds(per_seed), "seeds": per_seed,
             "objects": {name: {"success": float(per_object[:, i].mean()), "std": float(per_object[:, i].std()),
                                "episodes": episodes_per_object * seeds} for i, name in enumerate(evaluator.names)},
             "variant": "hold" if evaluator.env.wait_steps > 0 else "w/o hold", "seconds_per_action": per_action,
