@@ -194,8 +194,13 @@ def main(argv=None) -> int:
             config = load_config(args.checkpoint[0], args.step)[0] if args.checkpoint else TrainConfig()
             if args.num_envs is not None:
                 config = dataclasses.replace(config, num_envs=args.num_envs)
-            results["expert"] = handover_eval.evaluate_expert(config, library.load(args.objects, args.scale),
-                                                              args.episodes, args.seeds, args.variant == "hold")
+            lib = library.load(args.objects, args.scale)
+            if lib.without_grasps:  # the one line about them (library.load logs them at debug level only)
+                print(f"expert: leaves out {len(lib.without_grasps)} of the {len(lib.objects) + len(lib.without_grasps)} "
+                      f"objects, which have no "
+                      f"collision-free grasp to follow ({library.listed(lib.without_grasps)})", flush=True)
+            results["expert"] = handover_eval.evaluate_expert(config, lib, args.episodes, args.seeds,
+                                                              args.variant == "hold")
             m = results["expert"]["metrics"]["success"]
             print(f"expert: success {m['mean']:.3f} ± {m['std']:.3f}", flush=True)
         for run_dir in args.checkpoint:

@@ -89,6 +89,9 @@ def main(argv=None) -> int:
     except (CheckpointError, MeshImportError, ValueError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
+    if lib.without_grasps:  # the one line about them (library.load logs them at debug level only)
+        print(f"the videos leave out {len(lib.without_grasps)} of the {len(lib.objects) + len(lib.without_grasps)} "
+              f"objects, which have no collision-free grasp ({library.listed(lib.without_grasps)})", flush=True)
 
     if args.checkpoint is None:
         env = GraspEnv(lib.objects, EnvConfig())

@@ -64,3 +64,4 @@ def test_the_gate_on_a_mesh_folder_counts_every_mesh(tmp_path, monkeypatch, caps
     printed = capsys.readouterr().out
     assert ("2 of 3 objects count as failures over their 5 episodes, unrun: 1 without a collision-free grasp, "
             "1 that could not be imported") in printed
+    assert "  without a collision-free grasp: b_wedge\n" in printed

@@ -145,11 +145,15 @@ def test_objects_without_grasps_are_left_out_and_named(tmp_path, counted, caplog
     _box(folder / "a_box.obj", [50, 50, 80])
     _wedge(folder / "b_wedge.obj")
     _box(folder / "c_box.obj", [40, 60, 100])
-    with caplog.at_level(logging.WARNING, logger="gatac_jax.objects.library"):
+    with caplog.at_level(logging.DEBUG, logger="gatac_jax.objects.library"):
         lib = library.load(str(folder), SCALE)
     assert lib.names == ["a_box", "c_box"] and lib.without_grasps == ("b_wedge",)
     assert lib.grasp_valid.any(axis=1).all()
-    assert "dropping 1 of 3 objects without grasps: b_wedge" in caplog.text
+    assert "1 of 3 objects have no collision-free grasp, not in the library's objects: b_wedge" in caplog.text
+    # No warning: each entry point says once what it does with them (training leaves them out, the gate counts
+    # them as failures), so the library's own line is debug only.
+    assert [r.levelname for r in caplog.records if r.levelno >= logging.WARNING] == []
+    assert library.listed(["a", "b", "c"], limit=2) == "a, b and 1 more" and library.listed(["a"]) == "a"
 
 
 def test_a_quick_failure_prints_no_progress_before_its_error(caplog):

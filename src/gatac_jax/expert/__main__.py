@@ -155,6 +155,8 @@ def main(argv=None) -> int:
         print(f"{failed} of {num_set} objects count as failures over their {total - int(out['episodes'].sum())} "
               f"episodes, unrun: {len(lib.without_grasps)} without a collision-free grasp, {len(lib.refused)} "
               f"that could not be imported (over the {k} run: {result['overall_with_grasps']:.3f})")
+        if lib.without_grasps:  # the one line that names them (library.load logs them at debug level only)
+            print(f"  without a collision-free grasp: {library.listed(lib.without_grasps)}")
         for name, reason in lib.refused:
             print(f"  not imported: {reason}")
     print(f"median steps before the close: {result['median_steps']:.0f}")

@@ -301,6 +301,13 @@ class ObjectLibrary:
         return [o.name for o in self.objects]
 
 
+def listed(names: Sequence[str], limit: int = 8) -> str:
+    """The first `limit` of `names`, comma-separated, and how many more: for the one line that names a set's
+    objects without grasps."""
+    more = f" and {len(names) - limit} more" if len(names) > limit else ""
+    return ", ".join(names[:limit]) + more
+
+
 def _grasps_of(obj: ObjectSpec, max_grasps: int = MAX_GRASPS) -> np.ndarray:
     # Denser sets draw from proportionally more candidates, so that they are not the same pool spread thinner.
     candidates = MAX_CANDIDATES * max(1, max_grasps // MAX_GRASPS)
@@ -362,8 +369,9 @@ def load(name: str, scale: float | None = None, count: int = TRAIN_COUNT, seed: 
     other half's half-turned twins), computed on first use and cached.
 
     Logs the grasp count of every object. Objects without a single grasp are left out of the library's objects
-    (neither the expert nor the training protocol can use them) with a warning that names them, and are listed
-    in `ObjectLibrary.without_grasps`; a set in which no object has a grasp is an error.
+    (neither the expert nor the training protocol can use them) and listed in `ObjectLibrary.without_grasps`; a
+    set in which no object has a grasp is an error. Their names are logged at debug level only: what becomes of
+    them is the caller's to say, once (training leaves them out, the expert gate counts them as failures).
     """
     objects, poses, valid, refused = (), [], [], []
     for part in components(name, scale):
@@ -380,8 +388,8 @@ def load(name: str, scale: float | None = None, count: int = TRAIN_COUNT, seed: 
     keep = counts > 0
     dropped = tuple(o.name for o, k in zip(objects, keep) if not k)
     if dropped:
-        log.warning("dropping %d of %d objects without grasps: %s%s", len(dropped), len(objects),
-                    ", ".join(dropped[:8]), f" and {len(dropped) - 8} more" if len(dropped) > 8 else "")
+        log.debug("%d of %d objects have no collision-free grasp, not in the library's objects: %s", len(dropped),
+                  len(objects), listed(dropped))
     if not keep.any():
         raise ValueError(f"objects {name!r}: no object has a collision-free grasp")
     log.info("%s: %d objects, %d grasps (min %d, median %d per object)", name, int(keep.sum()),

@@ -188,11 +188,12 @@ def train_members(members: list[Member], *, resume: bool = False, profile: Path 
              config.algo + (f" q={config.q:g}" if config.algo == "tac" and len(members) == 1 else ""),
              jax.devices()[0].device_kind, trainer.env.num_objects, config.num_envs,
              trainer.env.config.horizon + trainer.env.tail_steps, config.updates_per_iteration, total, config.updates, names, way)
-    if trainer.without_grasps:
-        log.warning("training leaves out %d of the %d objects of %s: they have no collision-free grasp (%s%s)",
+    if trainer.without_grasps:  # the one line about them (library.load logs them at debug level only)
+        from gatac_jax.objects.library import listed
+
+        log.warning("training leaves out %d of the %d objects of %s: they have no collision-free grasp (%s)",
                     len(trainer.without_grasps), trainer.env.num_objects + len(trainer.without_grasps),
-                    config.objects, ", ".join(trainer.without_grasps[:8]),
-                    f" and {len(trainer.without_grasps) - 8} more" if len(trainer.without_grasps) > 8 else "")
+                    config.objects, listed(trainer.without_grasps))
     if start >= total:
         log.info("checkpoint %d already reached %d iterations: nothing to do", start, total)
         return 0
