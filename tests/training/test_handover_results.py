@@ -1,6 +1,6 @@
-"""The handover results' files from synthetic episode outcomes (no env, no compile): a seed or a checkpoint with no
-success has no time to average, which the JSON writes as null (strict JSON has no NaN), the CSV as an empty cell
-and the markdown as "-"."""
+"""The handover results from synthetic episode outcomes (no env, no compile): the success per object, and the
+files: a seed or a checkpoint with no success has no time to average, which the JSON writes as null (strict JSON
+has no NaN), the CSV as an empty cell and the markdown as "-"."""
 
 import csv
 import json
@@ -62,3 +62,8 @@ def test_json_text_writes_every_non_finite_float_as_null_and_keeps_the_rest():
     payload = {"a": [1.0, float("inf"), (2, float("-inf"))], "b": {"c": float("nan"), "d": "text", "e": None}}
     assert _strict(evaluate.json_text(payload)) == {"a": [1.0, None, [2, None]], "b": {"c": None, "d": "text",
                                                                                          "e": None}}
+
+
+def test_object_success_is_each_objects_share_of_its_own_episodes():
+    out = {"success": np.array([1, 0, 1, 1, 0, 0, 1]), "object": np.array([0, 1, 2, 0, 1, 2, 0])}
+    np.testing.assert_allclose(handover_eval.object_success(out, 3), [1.0, 0.0, 0.5])

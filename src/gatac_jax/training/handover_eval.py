@@ -95,10 +95,9 @@ class HandoverEvaluator:
         return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
 
     def success_per_object(self, actor_params, episodes_per_object: int, seed: int) -> np.ndarray:
-        """(K,) success rate per object of `run`: the periodic evaluation of a run trained in the handover scene
-        (`TrainConfig.scene`)."""
-        out = self.run(actor_params, episodes_per_object, seed)
-        return np.array([out["success"][out["object"] == i].mean() for i in range(self.env.num_objects)])
+        """(K,) success rate per object (`object_success`) of `run`: the periodic evaluation of a run trained in the
+        handover scene (`TrainConfig.scene`)."""
+        return object_success(self.run(actor_params, episodes_per_object, seed), self.env.num_objects)
 
     def plan_seconds(self, actor_params, repeats: int = 20) -> tuple[float, float]:
         """Median wall times (s) of compiled calls on one env: (one decision, i.e. the plan time of a policy step;
@@ -121,6 +120,12 @@ def _median_seconds(call, repeats: int) -> float:
         jax.block_until_ready(call())
         times.append(time.perf_counter() - t0)
     return float(np.median(times))
+
+
+def object_success(out: dict[str, np.ndarray], num_objects: int) -> np.ndarray:
+    """(K,) float64 success rate per object of `HandoverEvaluator.run`'s output (its success and object, (E,) each),
+    K = `num_objects`; every object has an episode there (`run` gives each `episodes_per_object` >= 1)."""
+    return np.array([out["success"][out["object"] == i].mean() for i in range(num_objects)])
 
 
 def summarise(out: dict[str, np.ndarray], seconds_per_action: float, seconds_per_episode: float = 0.0
@@ -161,7 +166,7 @@ def _over_seeds(evaluator: HandoverEvaluator, params, episodes_per_object: int, 
     for s in range(seeds):
         out = evaluator.run(params, episodes_per_object, EVAL_SEED_BASE + s)
         per_seed.append(summarise(out, per_action, per_episode))
-        per_object.append([float(out["success"][out["object"] == i].mean()) for i in range(len(evaluator.names))])
+        per_object.append(object_success(out, evaluator.env.num_objects))
     per_object = np.array(per_object)  # (seeds, K)
     return {"metrics": metrics_over_seeds(per_seed), "seeds": per_seed,
             "objects": {name: {"success": float(per_object[:, i].mean()), "std": float(per_object[:, i].std()),
