@@ -96,10 +96,12 @@ def with_networks_of(carry: Any, run_dir: Path) -> Any:
         if jax.tree.structure(mine) != jax.tree.structure(theirs) or shapes(mine) != shapes(theirs):
             raise checkpoint.CheckpointError(f"--init-from {run_dir}: checkpoint {step}'s {name.split('_')[0]} has "
                                              "other layers or shapes than this config's networks")
-    # Own copies: the iteration donates its carry, and one buffer cannot be donated twice.
-    networks = {n: jax.tree.map(lambda x: jnp.array(x, copy=True), getattr(source.agent, n)) for n in names}
+    # No copies of the four: restore_carry gives every leaf a buffer of its own (one stored array each, through
+    # numpy), as a resumed run donates them too.
+    networks = {n: getattr(source.agent, n) for n in names}
     carry = dataclasses.replace(carry, agent=dataclasses.replace(carry.agent, **networks))
     if carry.actor_average is not None:
+        # Its own copy: the same arrays as actor_params would be donated twice by the iteration, which XLA refuses.
         carry = dataclasses.replace(carry, actor_average=jax.tree.map(lambda x: jnp.array(x, copy=True),
                                                                       networks["actor_params"]))
     log.info("networks from %s, checkpoint %d", run_dir, step)
