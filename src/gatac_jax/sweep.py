@@ -16,6 +16,7 @@ TensorBoard events, orbax checkpoints), which `python -m gatac_jax.evaluate` loa
 end every member's deterministic policy is evaluated (--table-episodes per object x --table-seeds evaluation
 seeds, on --table-objects) and --out receives table1.md, table1.csv, table1.json (per object and mean: the mean
 over training seeds and its 95 % interval, one column per agent, as the paper's Table 1) and success_vs_q.png.
+The sweep is the tabletop's: --scene handover is refused (its table would not be the handover benchmark's).
 """
 
 from __future__ import annotations
@@ -91,6 +92,12 @@ def parse_args(argv: list[str]) -> tuple[argparse.Namespace, dict[str, Any]]:
     if args.out.exists() and not args.out.is_dir():
         p.error(f"--out {args.out} is a file, not a folder")
     overrides = cli.config_overrides(args, defaults, exclude=LISTED)
+    # The table at the end is the tabletop Table 1, whatever the scene the members trained in: refused rather than
+    # a table that does not measure the training's task.
+    if overrides.get("scene", defaults.scene) != "tabletop":
+        p.error("--scene handover is not for the sweep, whose table is the tabletop Table 1: fine-tune with "
+                "python -m gatac_jax.train --scene handover --init-from RUN, compare with python -m "
+                "gatac_jax.evaluate --benchmark handover")
     try:  # every member's config is valid before anything runs
         for algo in args.algo:
             if len({c.schedule_key_seed for c in _configs(algo, args.q, args.seeds, overrides)}) > 1:

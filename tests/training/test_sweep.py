@@ -114,7 +114,8 @@ def test_resume_of_a_finished_sweep_does_nothing_new_and_a_changed_one_is_refuse
 
 
 @pytest.mark.parametrize("bad, message", [(["--algo", "tac,sac"], "--algo"), (["--q", "1.5,x"], "--q"),
-                                          (["--seeds", "0,0"], "--seeds"), (["--schedule-seed", "none"], "schedule")])
+                                          (["--seeds", "0,0"], "--seeds"), (["--schedule-seed", "none"], "schedule"),
+                                          (["--scene", "handover"], "--scene handover is not for the sweep")])
 def test_bad_sweep_options_are_one_error_line(bad, message, tmp_path, capsys):
     with pytest.raises(SystemExit) as exit_:
         sweep.main(TINY + POPULATION + bad + ["--out", str(tmp_path / "bad")])
