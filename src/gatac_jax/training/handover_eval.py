@@ -96,10 +96,9 @@ class HandoverEvaluator:
         return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
 
     def success_per_object(self, actor_params, episodes_per_object: int, seed: int) -> np.ndarray:
-        """(K,) success rate per object of `run`: the periodic evaluation of a run trained in the handover scene
-        (`TrainConfig.scene`)."""
-        out = self.run(actor_params, episodes_per_object, seed)
-        return np.array([out["success"][out["object"] == i].mean() for i in range(self.env.num_objects)])
+        """(K,) success rate per object (`object_success`) of `run`: the periodic evaluation of a run trained in the
+        handover scene (`TrainConfig.scene`)."""
+        return object_success(self.run(actor_params, episodes_per_object, seed), self.env.num_objects)
 
     def plan_seconds(self, actor_params, repeats: int = 20) -> tuple[float, float]:
         """Median wall times (s) of compiled calls on one env: (one decision, i.e. the plan time of a policy step;
@@ -124,15 +123,22 @@ def _median_seconds(call, repeats: int) -> float:
     return float(np.median(times))
 
 
+def object_success(out: dict[str, np.ndarray], num_objects: int) -> np.ndarray:
+    """(K,) float64 success rate per object of `HandoverEvaluator.run`'s output (its success and object, (E,) each),
+    K = `num_objects`; every object has an episode there (`run` gives each `episodes_per_object` >= 1)."""
+    return np.array([out["success"][out["object"] == i].mean() for i in range(num_objects)])
+
+
 def summarise(out: dict[str, np.ndarray], seconds_per_action: float, seconds_per_episode: float = 0.0
               ) -> dict[str, float]:
-    """Table 2's metrics of one episode set (`HandoverEvaluator.run`'s output): rates in [0, 1] over all episodes,
-    times in s over the successes (NaN without one); plan = policy steps x `seconds_per_action` +
-    `seconds_per_episode`."""
+    """Table 2's metrics of one episode set (`HandoverEvaluator.run`'s output, (E,) per field): rates in [0, 1] over
+    all episodes, times in s over the successes (NaN without one; the JSON writes null, `evaluate.json_text`); plan =
+    policy steps x `seconds_per_action` + `seconds_per_episode`."""
     ok = out["success"].astype(bool)
     exec_time = float(out["exec_time"][ok].mean()) if ok.any() else float("nan")
     plan = float(out["steps"][ok].mean() * seconds_per_action + seconds_per_episode) if ok.any() else float("nan")
-    return {"episodes": int(ok.size), "success": float(ok.mean()), "exec": exec_time, "plan": plan, "total": exec_time + plan,
+    return {"episodes": int(ok.size), "success": float(ok.mean()), "exec": exec_time, "plan": plan,
+            "total": exec_time + plan,
             **{k: float(out[k].astype(bool).mean()) for k in handover_rollout.FAILURES}}
 
 
@@ -140,6 +146,18 @@ def summarise(out: dict[str, np.ndarray], seconds_per_action: float, seconds_per
 def evaluator_for(config: TrainConfig, objects, hold: bool, points: str = "view") -> HandoverEvaluator:
     """One HandoverEvaluator (and its compiled program) per distinct config, object set and variant."""
     return HandoverEvaluator(config, objects, hold, points=points)
+
+
+def metrics_over_seeds(per_seed: list[dict[str, float]]) -> dict[str, dict[str, float]]:
+    """Each metric's mean and std over the seeds' `summarise` rows ({key: {"mean", "std"}}); a time over the seeds
+    that had a success, NaN where none had one."""
+    metrics = {}
+    for key, _, _ in METRICS:
+        values = np.array([row[key] for row in per_seed])
+        values = values[np.isfinite(values)]
+        metrics[key] = {"mean": float(values.mean()) if values.size else float("nan"),
+                        "std": float(values.std()) if values.size else float("nan")}
+    return metrics
 
 
 def _over_seeds(evaluator: HandoverEvaluator, params, episodes_per_object: int, seeds: int) -> dict:
@@ -150,15 +168,9 @@ def _over_seeds(evaluator: HandoverEvaluator, params, episodes_per_object: int, 
     for s in range(seeds):
         out = evaluator.run(params, episodes_per_object, EVAL_SEED_BASE + s)
         per_seed.append(summarise(out, per_action, per_episode))
-        per_object.append([float(out["success"][out["object"] == i].mean()) for i in range(len(evaluator.names))])
-    metrics = {}
-    for key, _, _ in METRICS:
-        values = np.array([row[key] for row in per_seed])
-        values = values[np.isfinite(values)]
-        metrics[key] = {"mean": float(values.mean()) if values.size else float("nan"),
-                        "std": float(values.std()) if values.size else float("nan")}
+        per_object.append(object_success(out, evaluator.env.num_objects))
     per_object = np.array(per_object)  # (seeds, K)
-    return {"metrics": metrics, "seeds": per_seed,
+    return {"metrics": metrics_over_seeds(per_seed), "seeds": per_seed,
             "objects": {name: {"success": float(per_object[:, i].mean()), "std": float(per_object[:, i].std()),
                                "episodes": episodes_per_object * seeds} for i, name in enumerate(evaluator.names)},
             "variant": "hold" if evaluator.env.wait_steps > 0 else "w/o hold", "points": evaluator.env.handover.points,

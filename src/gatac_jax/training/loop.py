@@ -96,10 +96,12 @@ def with_networks_of(carry: Any, run_dir: Path) -> Any:
         if jax.tree.structure(mine) != jax.tree.structure(theirs) or shapes(mine) != shapes(theirs):
             raise checkpoint.CheckpointError(f"--init-from {run_dir}: checkpoint {step}'s {name.split('_')[0]} has "
                                              "other layers or shapes than this config's networks")
-    # Own copies: the iteration donates its carry, and one buffer cannot be donated twice.
-    networks = {n: jax.tree.map(lambda x: jnp.array(x, copy=True), getattr(source.agent, n)) for n in names}
+    # No copies of the four: restore_carry gives every leaf a buffer of its own (one stored array each, through
+    # numpy), as a resumed run donates them too.
+    networks = {n: getattr(source.agent, n) for n in names}
     carry = dataclasses.replace(carry, agent=dataclasses.replace(carry.agent, **networks))
     if carry.actor_average is not None:
+        # Its own copy: the same arrays as actor_params would be donated twice by the iteration, which XLA refuses.
         carry = dataclasses.replace(carry, actor_average=jax.tree.map(lambda x: jnp.array(x, copy=True),
                                                                       networks["actor_params"]))
     log.info("networks from %s, checkpoint %d", run_dir, step)
@@ -188,11 +190,12 @@ def train_members(members: list[Member], *, resume: bool = False, profile: Path 
              config.algo + (f" q={config.q:g}" if config.algo == "tac" and len(members) == 1 else ""),
              jax.devices()[0].device_kind, trainer.env.num_objects, config.num_envs,
              trainer.env.config.horizon + trainer.env.tail_steps, config.updates_per_iteration, total, config.updates, names, way)
-    if trainer.without_grasps:
-        log.warning("training leaves out %d of the %d objects of %s: they have no collision-free grasp (%s%s)",
+    if trainer.without_grasps:  # the one line about them (library.load logs them at debug level only)
+        from gatac_jax.objects.library import listed
+
+        log.warning("training leaves out %d of the %d objects of %s: they have no collision-free grasp (%s)",
                     len(trainer.without_grasps), trainer.env.num_objects + len(trainer.without_grasps),
-                    config.objects, ", ".join(trainer.without_grasps[:8]),
-                    f" and {len(trainer.without_grasps) - 8} more" if len(trainer.without_grasps) > 8 else "")
+                    config.objects, listed(trainer.without_grasps))
     if start >= total:
         log.info("checkpoint %d already reached %d iterations: nothing to do", start, total)
         return 0
