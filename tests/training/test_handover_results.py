@@ -39,7 +39,7 @@ def test_a_time_with_no_success_is_null_in_the_json_empty_in_the_csv_and_a_dash_
     results = {"failed": _result([[0, 0], [0, 0]]), "mixed": _result([[0, 0], [1, 0]])}
     assert np.isnan(results["failed"]["metrics"]["exec"]["mean"])  # NaN inside, for the tables' test
     args = types.SimpleNamespace(json=tmp_path / "t2.json", csv=tmp_path / "t2.csv", markdown=tmp_path / "t2.md",
-                                 variant="hold", objects="synthetic", episodes=2, seeds=2)
+                                 variant="hold", points="view", objects="synthetic", episodes=2, seeds=2)
     evaluate.write_handover(args, results)
     text = args.json.read_text()
     assert "NaN" not in text and "Infinity" not in text
