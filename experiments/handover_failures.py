@@ -3,6 +3,7 @@ the object left the human hand (policy, close, retreat, or never) and how the ep
 the episode took (the cage trigger or the horizon ended them), per object and in all.
 
     python experiments/handover_failures.py RUN [--episodes 16] [--seed 0] [--expert | --expert-trigger]
+                                            [--points view|accumulate]
 
 RUN's deterministic policy acts, as `evaluate --benchmark handover` runs it, on the same scenes (evaluation seed
 `--seed` of `EVAL_SEED_BASE`). `--expert` runs the handover expert instead, in RUN's scene (camera, horizon);
@@ -20,6 +21,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from gatac_jax.config import HANDOVER_POINTS
 from gatac_jax.env import handover_rollout, rollout
 from gatac_jax.env.handover import RETREAT, WAIT
 from gatac_jax.env.grasp import CLOSE, POLICY
@@ -42,6 +44,9 @@ def main() -> None:
     who = p.add_mutually_exclusive_group()
     who.add_argument("--expert", action="store_true")
     who.add_argument("--expert-trigger", action="store_true")
+    p.add_argument("--points", choices=HANDOVER_POINTS, default="view",
+                   help="the scene's points (HandoverConfig.points); docs/results.md's breakdown of 2026-12-24 "
+                        "was measured with accumulate")
     args = p.parse_args()
     enable_compilation_cache()
 
@@ -49,7 +54,8 @@ def main() -> None:
     expert = args.expert or args.expert_trigger
     lib = library.load("ycb", None)
     evaluator = HandoverEvaluator(evaluator_key(config), lib.objects, hold=True,
-                                  expert_grasps=(lib.grasp_poses, lib.grasp_valid) if expert else None)
+                                  expert_grasps=(lib.grasp_poses, lib.grasp_valid) if expert else None,
+                                  points=args.points)
     env, params = evaluator.env, actor_params(args.run, carry, "online")
 
     def batch(params, keys, object_ids):

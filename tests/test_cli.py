@@ -116,6 +116,8 @@ def _gate_main(argv):
     (evaluate.main, ["--checkpoint", "x", "--variant", "hold"], "--variant is an option of --benchmark handover"),
     (evaluate.main, ["--checkpoint", "x", "--benchmark", "handover", "--episodes", "0"], "--episodes"),
     (evaluate.main, ["--checkpoint", "x", "--expert"], "--expert is an option of --benchmark handover"),
+    (evaluate.main, ["--checkpoint", "x", "--points", "view"], "--points is an option of --benchmark handover"),
+    (evaluate.main, ["--checkpoint", "x", "--benchmark", "handover", "--points", "all"], "invalid choice"),
     (evaluate.main, ["--benchmark", "handover"], "required: --checkpoint (or --expert)"),
     (evaluate.main, [], "required: --checkpoint"),
     (evaluate.main, ["--checkpoint", "x", "--scale", "inf"], "--scale must be a positive finite number"),

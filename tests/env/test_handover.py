@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from gatac_jax.config import EnvConfig, HandoverConfig
-from gatac_jax.env import handover_rollout, rollout
+from gatac_jax.env import handover_rollout, pointcloud, rollout
 from gatac_jax.env.grasp import POLICY
 from gatac_jax.env.handover import RETREAT, WAIT, HandoverEnv
 from gatac_jax.expert import handover as handover_expert
@@ -116,6 +116,20 @@ def test_the_observed_points_are_the_current_view_of_the_moving_object_alone(c):
         assert len(np.unique(np.asarray(local[b]), axis=0)) > 5  # the camera sees the object
         distance = np.abs(np.asarray(local[b]))  # (N, 3) m from the box's centre along its axes
         assert np.all(distance < half + 0.004), distance.max(axis=0)
+
+
+def test_points_accumulate_keeps_the_tabletops_buffer_where_view_replaces_it(c):
+    """The two `HandoverConfig.points` on the same buffer and view (outside jit: the dispatch is Python)."""
+    accumulating = copy.copy(c.env)
+    accumulating.handover = dataclasses.replace(CONFIG, points="accumulate")
+    key = jax.random.PRNGKey(0)
+    old = pointcloud.accumulate(pointcloud.init_buffer(64), jnp.zeros((20, 3)), jnp.arange(20) < 10,
+                                jnp.asarray(0), key)
+    view, seen = jnp.ones((20, 3)), jnp.arange(20) < 5
+    replaced = c.env._accumulate(old, view, seen, jnp.asarray(0), key)
+    accumulated = accumulating._accumulate(old, view, seen, jnp.asarray(0), key)
+    assert int(replaced["valid"].sum()) == 5 and bool(jnp.all(replaced["points"][replaced["valid"]] == 1.0))
+    assert int(accumulated["valid"].sum()) == 15
 
 
 def test_a_scripted_grasp_on_a_static_hold_is_released_by_the_pads_and_succeeds(c):

@@ -3,7 +3,7 @@
 
 The outside view is rendered on the host from `qpos` (MuJoCo's offscreen renderer needs no more); the wrist
 camera's whole depth image is cast again here (`camera.depth_image`), since the env keeps only the object points
-of its casts; the observation is the accumulated cloud the policy reads.
+of its casts; the observation is the cloud the policy reads.
 """
 
 from __future__ import annotations

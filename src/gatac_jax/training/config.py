@@ -50,10 +50,11 @@ def _ga_ddpg(name: str) -> str:
     return f"(GA-DDPG: {GA_DDPG[name]:g})"
 
 # Per-preset defaults. TrainConfig's own defaults are the `cpu` preset, the default run: ~30 minutes on 2 cores
-# (docs/results.md), a small encoder, a 56x56 camera (a quarter of the rays; the cloud is accumulated over steps
-# anyway), 32 envs per iteration and buffers of 30k transitions each. Its replay also stores each cloud's
-# PointNet++ grouping (recomputing it per update cost more than the networks). Its learning rates are 3x
-# GA-DDPG's and its goal-aux weight a tenth (see TrainConfig.aux_weight). It runs 1.5x GA-DDPG's updates per
+# (docs/results.md), a small encoder, a 56x56 camera (a quarter of the rays; on the tabletop the cloud accumulates
+# over steps, while the handover's holds the current view alone), 32 envs per iteration and buffers of 30k
+# transitions each. Its replay also stores each cloud's PointNet++ grouping (recomputing it per update cost more
+# than the networks). Its learning rates are 3x GA-DDPG's and its goal-aux weight a tenth (see
+# TrainConfig.aux_weight). It runs 1.5x GA-DDPG's updates per
 # episode (30 per 7). With 6500 updates in 49 iterations: with GA-DDPG's network 24.0 % YCB success in 26 min,
 # with the default learner and critic 57.9 % and 41.5 % (seeds 0, 1; docs/results.md, 30 x 3 episodes) in 36 min
 # on one CPU device. Spreading the env and update batches over one device per core (`jax_setup.shard_batch`) made

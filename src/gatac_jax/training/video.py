@@ -8,7 +8,7 @@ the learner's predicted goal and the expert's goal as the gripper's 6 control po
 
 On the host, `EpisodePainter` turns one recorded episode into RGB frames, side by side: an outside view from
 MuJoCo's offscreen renderer (`mujoco.Renderer`, OpenGL through EGL on a headless machine: `jax_setup` sets
-$MUJOCO_GL), the wrist camera's depth image with the object's pixels tinted, and the accumulated cloud in the hand
+$MUJOCO_GL), the wrist camera's depth image with the object's pixels tinted, and the observed cloud in the hand
 frame with the current hand, the predicted goal and the expert's goal drawn as grippers (matplotlib); a line of
 text gives the step, phase, action, trigger and the episode's result. `write_video` writes them as MP4 (H.264,
 through imageio-ffmpeg's own ffmpeg) and GIF.
