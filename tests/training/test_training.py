@@ -234,7 +234,8 @@ def test_evaluate_handover_prints_table_2_and_writes_it(runs, tmp_path, capsys):
             "--csv", str(out_csv)]
     assert evaluate.main(argv) == 0
     printed = capsys.readouterr().out
-    assert "Handover (hold, points: view) on ycb: 1 scenes x 2 seeds" in printed and "failure: hand contact (%)" in printed
+    assert "Handover (hold, points: view) on ycb: 1 scenes x 2 seeds" in printed
+    assert "failure: hand contact (%)" in printed
     results = json.loads(out_json.read_text())["checkpoints"]
     assert list(results) == ["expert", "straight"]
     expert = results["expert"]
