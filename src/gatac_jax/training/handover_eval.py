@@ -104,7 +104,8 @@ class HandoverEvaluator:
         """Median wall times (s) of compiled calls on one env: (one decision, i.e. the plan time of a policy step;
         the once-per-episode plan: the expert's grasp choice, 0 for a policy)."""
         key = jax.random.PRNGKey(0)
-        states = jax.tree.map(lambda x: x[None], self.env.reset(key, jnp.zeros((), jnp.int32)))
+        # The one env's reset jitted: run eagerly, each of its thousands of operations would compile on its own.
+        states = jax.jit(jax.vmap(self.env.reset))(key[None], jnp.zeros((1,), jnp.int32))
         plan = jax.jit(self._plan)
         grasps = plan(states)
         decide = jax.jit(lambda s, k: self._controller(actor_params, grasps)(s, k).action)
