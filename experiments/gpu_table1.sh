@@ -11,7 +11,10 @@
 set -uo pipefail
 cmd=${1:?start or poll}
 logs=${2:?LOGDIR}
-sweep=(--q 1.0,1.2,1.5,1.8,2.0 --seeds 0,1,2 --no-progress --vectorise yes --out runs/table1)
+# No evaluation during training (--eval-every 0): each member is evaluated once, at its end, on 270 envs per batch,
+# i.e. one batch per evaluation seed (9 objects x 30 episodes).
+sweep=(--q 1.0,1.2,1.5,1.8,2.0 --seeds 0,1,2 --no-progress --vectorise yes --eval-every 0 --table-num-envs 270
+       --out runs/table1)
 case $cmd in
 start)
   mkdir -p "$logs"
@@ -21,10 +24,10 @@ start)
   export PYTHONUNBUFFERED=1
   # The three populations run side by side: their compiles (minutes of host CPU each) overlap on the machine's
   # cores, and their small kernels share the card. Each process takes a fixed share of the GPU memory instead of
-  # JAX's default 75 %, which would leave the others none.
+  # JAX's default 75 %, which would leave the others none (the shares fit an H100's 80 GB as well as an H200).
   setsid nohup bash -c "
     for algo in tac ddpg bc; do
-      case \$algo in tac) fraction=0.5;; *) fraction=0.2;; esac
+      case \$algo in tac) fraction=0.55;; *) fraction=0.18;; esac
       XLA_PYTHON_CLIENT_MEM_FRACTION=\$fraction /usr/bin/time -v python3 -m gatac_jax.sweep --algo \$algo ${sweep[*]} \
         > $logs/\$algo.log 2>&1 && echo \$algo exit 0 >> $logs/status || echo \$algo exit \$? >> $logs/status &
     done

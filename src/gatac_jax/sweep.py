@@ -76,6 +76,9 @@ def parse_args(argv: list[str]) -> tuple[argparse.Namespace, dict[str, Any]]:
     p.add_argument("--table-objects", default="ycb", help="objects of the final evaluation (default ycb)")
     p.add_argument("--table-episodes", type=int, default=30, help="episodes per object and evaluation seed (default 30)")
     p.add_argument("--table-seeds", type=int, default=3, help="evaluation seeds (default 3)")
+    p.add_argument("--table-num-envs", type=int,
+                   help="envs per batch of the final evaluation (default the members' --num-envs); on a GPU, "
+                        "--table-episodes x the objects (270 for ycb) runs each evaluation seed in one batch")
     p.add_argument("--no-table", action="store_true", help="train only; no final evaluation or table")
     p.add_argument("--profile", type=Path,
                    help="write a jax.profiler trace of the first population's second and third iterations here")
@@ -84,8 +87,8 @@ def parse_args(argv: list[str]) -> tuple[argparse.Namespace, dict[str, Any]]:
     unknown = [a for a in args.algo if a not in ALGOS]
     if unknown:
         p.error(f"--algo must be among {', '.join(ALGOS)}; got {', '.join(unknown)}")
-    for name in ("table_episodes", "table_seeds"):
-        if getattr(args, name) < 1:
+    for name in ("table_episodes", "table_seeds", "table_num_envs"):
+        if getattr(args, name) is not None and getattr(args, name) < 1:
             p.error(f"--{name.replace('_', '-')} must be >= 1")
     if not all(math.isfinite(q) for q in args.q):
         p.error(f"--q must be finite, got {args.q}")
@@ -164,7 +167,8 @@ def _table(members: list[Member], objects, args) -> dict:
             if all(stored.get(k) == v for k, v in want.items()):
                 results.append(stored)
                 continue
-        result = dict(evaluate_run(m.run_dir, None, objects, args.table_episodes, args.table_seeds, None), **want)
+        result = dict(evaluate_run(m.run_dir, None, objects, args.table_episodes, args.table_seeds,
+                                   args.table_num_envs), **want)
         tmp = path.with_name(path.name + ".tmp")
         tmp.write_text(json.dumps(result, indent=2) + "\n")
         tmp.replace(path)

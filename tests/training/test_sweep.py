@@ -12,7 +12,7 @@ import pytest
 
 from gatac_jax import sweep, train
 from gatac_jax.objects import library
-from gatac_jax.training import checkpoint, evaluation
+from gatac_jax.training import checkpoint, evaluation, loop
 from gatac_jax.training.trainer import init_carry
 
 from tests.training.test_training import TINY, UPDATES_SHORT
@@ -102,9 +102,15 @@ def test_the_sweep_writes_table1(swept):
     assert (swept / "table1.csv").exists() and (swept / "success_vs_q.png").stat().st_size > 1000
 
 
-def test_resume_of_a_finished_sweep_does_nothing_new_and_a_changed_one_is_refused(swept, capsys):
+def test_resume_of_a_finished_sweep_does_nothing_new_and_a_changed_one_is_refused(swept, capsys, monkeypatch):
     before = {p: p.stat().st_mtime_ns for p in swept.rglob("table_eval.json")}
-    assert sweep.main(TINY + POPULATION + ["--out", str(swept), "--resume"]) == 0
+
+    def no_trainer(config):
+        raise AssertionError("a finished population builds no trainer")
+
+    with monkeypatch.context() as m:  # only the table is written: no env, expert or compile
+        m.setattr(loop, "trainer_for", no_trainer)
+        assert sweep.main(TINY + POPULATION + ["--out", str(swept), "--resume"]) == 0
     assert {p: p.stat().st_mtime_ns for p in swept.rglob("table_eval.json")} == before  # kept, not evaluated again
     capsys.readouterr()
     assert sweep.main(TINY + POPULATION + ["--out", str(swept), "--resume", "--lam", "0.5"]) == 2
@@ -115,6 +121,7 @@ def test_resume_of_a_finished_sweep_does_nothing_new_and_a_changed_one_is_refuse
 
 @pytest.mark.parametrize("bad, message", [(["--algo", "tac,sac"], "--algo"), (["--q", "1.5,x"], "--q"),
                                           (["--seeds", "0,0"], "--seeds"), (["--schedule-seed", "none"], "schedule"),
+                                          (["--table-num-envs", "0"], "--table-num-envs must be >= 1"),
                                           (["--scene", "handover"], "--scene handover is not for the sweep")])
 def test_bad_sweep_options_are_one_error_line(bad, message, tmp_path, capsys):
     with pytest.raises(SystemExit) as exit_:

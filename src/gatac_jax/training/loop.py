@@ -166,6 +166,10 @@ def train_members(members: list[Member], *, resume: bool = False, profile: Path 
         vectorise = jax.default_backend() != "cpu"
     vectorise = vectorise and len(members) > 1
 
+    if resume and all((checkpoint.latest_step(m.run_dir) or 0) >= configs[0].iterations for m in members):
+        # A finished population (a resumed sweep that only writes its table): nothing to build or compile.
+        log.info("every member's checkpoint already reached %d iterations: nothing to do", configs[0].iterations)
+        return 0
     t_setup = time.perf_counter()
     trainer = trainer_for(keys.pop())
     carries = [init_carry(c) for c in configs]
