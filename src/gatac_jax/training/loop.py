@@ -118,10 +118,13 @@ def trainer_for(config: TrainConfig):
     lib, eval_objects = load_objects(config)
     evaluator = None
     if config.scene == "handover":  # its periodic evaluation is the benchmark's hold variant
-        from gatac_jax.training.handover_eval import HandoverEvaluator
+        from gatac_jax.training.handover_eval import evaluator_for
 
-        evaluator = HandoverEvaluator(evaluator_key(config), lib.objects if eval_objects is None else eval_objects,
-                                      hold=True)
+        # `evaluator_for`'s, so that a process which also evaluates a run of the same networks on the handover
+        # (`evaluate --benchmark handover`, the tests) traces that program once. Its arguments as `evaluate` passes
+        # them, all positional: the lru cache keys keyword arguments apart.
+        evaluator = evaluator_for(evaluator_key(config), lib.objects if eval_objects is None else eval_objects, True,
+                                  "view")
     return Trainer(config, lib, eval_objects, evaluator)
 
 
