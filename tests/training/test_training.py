@@ -1,6 +1,5 @@
 """Training end to end on a tiny configuration: the CLI trains, checkpoints, resumes exactly, refuses a changed
-config; evaluate loads what train wrote; the linked replay layout trains as the copy layout. Every tabletop run here
-shares one compiled iteration (`loop.trainer_for`, then the persistent cache)."""
+config; evaluate loads what train wrote. Every run here shares one compiled iteration (the persistent cache)."""
 
 import csv
 import dataclasses
@@ -16,7 +15,6 @@ import pytest
 from gatac_jax import evaluate, train
 from gatac_jax.env.handover import HandoverEnv
 from gatac_jax.expert.handover import HandoverExpert
-from gatac_jax.learn import replay
 from gatac_jax.training import checkpoint, evaluation, handover_eval, loop
 from gatac_jax.training.config import TrainConfig
 from gatac_jax.training.trainer import init_carry, run_key, schedule_key
@@ -294,44 +292,3 @@ def test_init_from_needs_a_run_with_a_checkpoint_and_networks_of_the_same_shapes
     _, other, _ = train.parse_args(TINY + ["--no-goal-conditioned", "--dense-radius", "0"])
     with pytest.raises(checkpoint.CheckpointError, match="other layers or shapes"):
         loop.with_networks_of(init_carry(other), runs["straight"])
-
-
-LINKED_ITERATIONS = 12  # ~24 rows an iteration, half of them expert ones: the 300-row buffers fill about halfway
-
-
-def _iterations(config):
-    trainer = loop.trainer_for(run_key(config))
-    carry, kinds, hyper = init_carry(config), schedule_key(config), config.hyper()
-    metrics = []
-    for _ in range(LINKED_ITERATIONS):
-        carry, m = trainer.iteration(carry, hyper, kinds)
-        metrics.append({k: float(v) for k, v in m.items()})
-    return carry, metrics
-
-
-def test_a_linked_replay_trains_exactly_like_the_copy_layout(monkeypatch):
-    """`--replay-layout linked` trains exactly as the copy layout: the same rows, batches, losses and parameters. The
-    ring's wrap-around is tested row for row in tests/learn/test_replay.py; this test checks the trainer's wiring.
-    The copy layout's iteration is the runs' above (TINY's, still cached); the linked layout's compiles here."""
-    # TINY's episodes have at most 6 rows (--horizon 6): the default F = C / 8 final clouds are too few for the
-    # episodes a 300-row buffer holds (`replay_lost` would count them), F = C / 2 is enough.
-    monkeypatch.setattr(replay, "FINALS_PER_ROW", 2)
-    _, config, _ = train.parse_args(TINY)
-    copy_carry, copy_metrics = _iterations(config)
-    linked_carry, linked_metrics = _iterations(dataclasses.replace(config, replay_layout="linked"))
-    assert isinstance(linked_carry.expert_buffer, replay.LinkedReplay)
-    assert [m.pop("replay_lost") for m in linked_metrics] == [0.0] * LINKED_ITERATIONS
-    assert linked_metrics == copy_metrics
-    for a, b in zip(jax.tree.leaves(copy_carry.agent), jax.tree.leaves(linked_carry.agent)):
-        assert np.asarray(a).tobytes() == np.asarray(b).tobytes()
-    for name in ("expert_buffer", "online_buffer"):
-        copy_buffer, linked_buffer = getattr(copy_carry, name), getattr(linked_carry, name)
-        key = jax.random.PRNGKey(7)
-        a, b = replay.sample(copy_buffer, key, 256), replay.sample(linked_buffer, key, 256)
-        assert sorted(a) == sorted(b)
-        for k in a:
-            assert np.asarray(a[k]).tobytes() == np.asarray(b[k]).tobytes(), (name, k)
-        refs = np.asarray(linked_buffer.data["next"][:int(linked_buffer.size)])
-        assert np.mean(refs < config.replay_capacity) > 0.5  # most next observations are the next row's cloud
-    # With F = C / 2 a linked row takes 11,151.5 B here (0.66 of a copy row's 16,864 B; with F = C / 8, 0.50).
-    assert replay.buffer_bytes(linked_carry.expert_buffer) < 0.67 * replay.buffer_bytes(copy_carry.expert_buffer)
