@@ -203,9 +203,6 @@ def train_members(members: list[Member], *, resume: bool = False, profile: Path 
         log.warning("training leaves out %d of the %d objects of %s: they have no collision-free grasp (%s)",
                     len(trainer.without_grasps), trainer.env.num_objects + len(trainer.without_grasps),
                     config.objects, listed(trainer.without_grasps))
-    if start >= total:
-        log.info("checkpoint %d already reached %d iterations: nothing to do", start, total)
-        return 0
 
     t0 = time.perf_counter()
     if vectorise:
