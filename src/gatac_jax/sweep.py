@@ -81,7 +81,7 @@ def parse_args(argv: list[str]) -> tuple[argparse.Namespace, dict[str, Any]]:
                         "--table-episodes x the objects (270 for ycb) runs each evaluation seed in one batch")
     p.add_argument("--no-table", action="store_true", help="train only; no final evaluation or table")
     p.add_argument("--profile", type=Path,
-                   help="write a jax.profiler trace of the first population's second and third iterations here")
+                   help="write a jax.profiler trace of the first population's third and fourth iterations here")
     p.add_argument("--no-progress", action="store_true", help="plain log lines instead of the progress bar")
     args = p.parse_args(argv)
     unknown = [a for a in args.algo if a not in ALGOS]

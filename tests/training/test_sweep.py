@@ -13,6 +13,7 @@ import pytest
 from gatac_jax import sweep, train
 from gatac_jax.objects import library
 from gatac_jax.training import checkpoint, evaluation, loop
+from gatac_jax.training.logs import MetricsLog
 from gatac_jax.training.trainer import init_carry
 
 from tests.training.test_training import TINY, UPDATES_SHORT
@@ -138,23 +139,55 @@ def test_a_bad_table_object_set_fails_before_any_training(tmp_path, capsys):
     assert err[-1].startswith("error: objects 'ycbb'") and not (tmp_path / "bad").exists()
 
 
-def test_the_vmapped_population_matches_the_solo_runs_to_float_rounding(swept, tmp_path):
+@pytest.fixture(scope="module")
+def vmapped(tmp_path_factory):
+    """The population of `swept` as one vmapped batch, 4 iterations (the warm-up and 3 with 4 updates each), run with
+    `--profile`: (the sweep's folder, the events in order: ("row", iteration) for each member's metrics row,
+    ("start", folder) and ("stop",) for the profiler's calls). The profiler itself is a recorder here: a real CPU
+    trace of one iteration of this tiny population took 290 MB (every XLA thunk is an event); a real trace ran on
+    a GPU (docs/benchmarks.md, "where a population iteration's time goes")."""
+    out, trace = tmp_path_factory.mktemp("vmapped"), tmp_path_factory.mktemp("trace")
+    events = []
+    write = MetricsLog.write
+
+    def recorded_write(self, iteration, metrics):
+        events.append(("row", iteration))
+        write(self, iteration, metrics)
+
+    with pytest.MonkeyPatch.context() as m:
+        m.setattr(MetricsLog, "write", recorded_write)
+        m.setattr(jax.profiler, "start_trace", lambda folder, **kw: events.append(("start", folder, kw)))
+        m.setattr(jax.profiler, "stop_trace", lambda: events.append(("stop",)))
+        assert sweep.main(TINY + ["--algo", "tac", "--q", "1.2,2.0", "--seeds", "0,1", "--vectorise", "yes",
+                                  "--updates", "12", "--eval-every", "0", "--no-table", "--schedule-seed",
+                                  str(SCHEDULE_SEED), "--profile", str(trace), "--out", str(out)] + AVERAGE) == 0
+    return out, trace, events
+
+
+def test_the_vmapped_population_matches_the_solo_runs_to_float_rounding(swept, vmapped):
     # vmap batches reductions and matrix products, so its float rounding differs from a solo run's. Over the warm-up
     # iteration (rollouts only) and one with 4 updates, its members stay within 1 % of the members run in turn,
     # which are their solo runs (above; measured: 0.17 % at most, the actor's gradient norm); members swapped or
     # mixed would differ by far more (their q, 1.2 and 2.0, and seeds differ). The folders are written as in turn.
-    out = tmp_path / "vmapped"
-    assert sweep.main(TINY + ["--algo", "tac", "--q", "1.2,2.0", "--seeds", "0,1", "--vectorise", "yes",
-                              "--updates", "4", "--eval-every", "0", "--no-table", "--schedule-seed",
-                              str(SCHEDULE_SEED), "--out", str(out)] + AVERAGE) == 0
+    out = vmapped[0]
     for name in ("tac-q1.2-seed0", "tac-q1.2-seed1", "tac-q2-seed0", "tac-q2-seed1"):
         with (out / name / "metrics.csv").open() as f:
-            vmapped = list(csv.DictReader(f))
+            vmapped_rows = list(csv.DictReader(f))
         with (swept / name / "metrics.csv").open() as f:
             in_turn = list(csv.DictReader(f))[:2]
-        assert len(vmapped) == 2 and checkpoint.latest_step(out / name) == 2
-        for a, b in zip(vmapped, in_turn):
+        assert len(vmapped_rows) == 4 and checkpoint.latest_step(out / name) == 4
+        for a, b in zip(vmapped_rows[:2], in_turn):
             for column, value in a.items():
                 if not column.startswith("eval/"):
                     np.testing.assert_allclose(float(value), float(b[column]), rtol=1e-2, atol=1e-6,
                                                err_msg=f"{name} {column}")
+
+
+def test_profile_traces_the_third_and_fourth_population_iterations(vmapped):
+    # Each of the 4 members writes its row of an iteration after the iteration ran: the trace starts after the
+    # rows of iterations 1 and 2 and stops before those of iteration 4, so it holds iterations 3 and 4 and nothing
+    # else; with the Perfetto JSON that trace_summary.py reads.
+    _, trace, events = vmapped
+    rows = {i: [("row", i)] * 4 for i in (1, 2, 3, 4)}
+    assert events == rows[1] + rows[2] + [("start", str(trace), {"create_perfetto_trace": True})] + rows[3] \
+        + [("stop",)] + rows[4]

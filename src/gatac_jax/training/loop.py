@@ -146,8 +146,8 @@ def train_members(members: list[Member], *, resume: bool = False, profile: Path 
     The members' configs must agree on everything but the seeds and `HYPER_FIELDS` (one `run_key`) and share one
     schedule seed. `vectorise` (a population only): the members as one vmapped batch, or in turn through the solo
     program (see the module docstring); None: vmapped unless the default backend is the CPU.
-    `profile`: a jax.profiler trace of the second and third iterations run. Raises CheckpointError, MeshImportError
-    or ValueError for bad inputs, before anything is written."""
+    `profile`: a jax.profiler trace of the third and fourth iterations run (metrics.csv's rows start + 3 and
+    start + 4). Raises CheckpointError, MeshImportError or ValueError for bad inputs, before anything is written."""
     import jax
     import numpy as np
 
