@@ -60,3 +60,26 @@ def test_approaches_are_top_down_or_horizontal_and_come_in_flipped_pairs(box_gra
 def test_an_object_wider_than_the_gripper_gets_no_grasp():
     wide = object_spec.box("wide_cube", (0.06, 0.06, 0.06), mass=0.5)
     assert len(grasps.sample_grasps(wide)) == 0
+
+
+def test_counts_say_which_filter_left_no_grasp():
+    # A 6 x 6 x 2 cm slab: pairs across it pass every contact and pad test, and some hand poses clear the object,
+    # but with the TCP at mid-height (1 cm) the fingertips reach below the table top: the table test leaves none.
+    counts = {}
+    assert len(grasps.sample_grasps(object_spec.box("slab", (0.03, 0.03, 0.01), mass=0.1), counts=counts)) == 0
+    assert list(counts) == list(grasps.FILTERS)
+    assert counts["faces under the whole pads"] > 0 and counts["hand clear of the object"] > 0
+    assert counts["hand clear of the table"] == 0 and counts["collision-free"] == 0
+    # Wider than the gripper: no antipodal pair at all, and the counts stop there.
+    counts = {}
+    grasps.sample_grasps(object_spec.box("wide_cube", (0.06, 0.06, 0.06), mass=0.5), counts=counts)
+    assert counts == {"antipodal pairs": 0}
+
+
+def test_counts_of_a_graspable_box_end_at_its_collision_free_candidates(box_grasps):
+    counts = {}
+    again = grasps.sample_grasps(object_spec.TEST_BOX, seed=0, counts=counts)
+    np.testing.assert_array_equal(again.poses, box_grasps.poses)  # counting changes nothing
+    assert list(counts) == list(grasps.FILTERS)
+    assert counts["collision-free"] <= min(counts["hand clear of the object"], counts["hand clear of the table"])
+    assert counts["collision-free"] >= len(box_grasps) // 2  # half are spread over them, the other half their flips

@@ -31,6 +31,12 @@ PAD_HALF_WIDTH = 0.012  # m either side of the TCP along hand x that must hold m
 # plus 3 mm for where the hand really stops: a pad over an edge spins the object out of the grip)
 MAX_TAPER = 0.1  # |contact normal . approach| allowed (about 6 deg off parallel)
 MAX_CANDIDATES = 500  # filtered candidates kept for the collision tests and the spread (bounds the cost)
+# The keys of `sample_grasps(counts=...)`, in the order the filters run: contact pairs for the first two, hand poses
+# (each pair x 8 approaches x 3 depths) from the third on. The two clearances are of the same subset, each on its
+# own; "collision-free" is both.
+FILTERS = ("antipodal pairs", "closing across material", "top-down or horizontal approach",
+           "material between the pads", "faces under the whole pads", "collision tests' subset",
+           "hand clear of the object", "hand clear of the table", "collision-free")
 
 
 def _hand_boxes(opening: float = 0.04) -> tuple[np.ndarray, np.ndarray]:
@@ -117,12 +123,16 @@ def _frames(y_axes: np.ndarray, approaches_per_pair: int) -> np.ndarray:
 
 def sample_grasps(obj: ObjectSpec, seed: int = 0, max_grasps: int = 64, num_contacts: int = 400,
                   approaches_per_pair: int = 8, surface_samples: int = 1500,
-                  max_candidates: int = MAX_CANDIDATES) -> GraspSet:
+                  max_candidates: int = MAX_CANDIDATES, counts: dict[str, int] | None = None) -> GraspSet:
     """Collision-free antipodal grasps of `obj` upright on the table (see the module docstring).
 
     Returns at most `max_grasps`, spread over the candidates; every grasp is also present flipped by pi about its
     approach axis (the same grip for the symmetric gripper), so the expert can pick the one nearer the hand.
+    `counts`, if given, is filled with the candidates left after each filter (`FILTERS`, in order, until one
+    leaves none): the answer to "why has this mesh no grasp?". The collision tests run on at most
+    `max_candidates`, so their counts are of that subset.
     """
+    counts = {} if counts is None else counts
     rng = np.random.default_rng(seed)
     points, normals = sample_surface(obj, surface_samples, rng)
     collision_pts = points[rng.permutation(len(points))[:600]]
@@ -138,6 +148,7 @@ def sample_grasps(obj: ObjectSpec, seed: int = 0, max_grasps: int = 64, num_cont
     ok = ((span > MIN_SPAN) & (span < MAX_SPAN) & (np.einsum("cmk,ck->cm", u, -normals[idx]) > cos_cone)
           & (np.einsum("cmk,mk->cm", u, normals) > cos_cone))
     c_idx, m_idx = np.nonzero(ok)
+    counts["antipodal pairs"] = len(c_idx)
     if len(c_idx) == 0:
         return GraspSet(np.zeros((0, 4, 4)), np.zeros(0))
     # At most 2 partners per contact, the most antipodal.
@@ -151,6 +162,7 @@ def sample_grasps(obj: ObjectSpec, seed: int = 0, max_grasps: int = 64, num_cont
     centres = 0.5 * (p1 + p2)
     inside = signed_distance(obj, centres) < 0.0  # the grasp closes across material, not across a gap
     p1, p2, centres = p1[inside], p2[inside], centres[inside]
+    counts["closing across material"] = len(centres)
     if len(centres) == 0:
         return GraspSet(np.zeros((0, 4, 4)), np.zeros(0))
     y_axes = (p2 - p1) / np.linalg.norm(p2 - p1, axis=-1, keepdims=True)
@@ -167,9 +179,11 @@ def sample_grasps(obj: ObjectSpec, seed: int = 0, max_grasps: int = 64, num_cont
     # Top-down or horizontal approaches only: diagonal ones put the pads' contact lines across box edges and
     # slipped in the lift; coming from below is impossible on a table.
     keep = (approach[:, 2] < -0.95) | (np.abs(approach[:, 2]) < 0.1)
+    counts["top-down or horizontal approach"] = int(keep.sum())
     for along in (-PAD_REACH, 0.0, PAD_REACH):
         keep &= signed_distance(obj, tcp + along * approach) < -0.001
     rots, tcp, spans = rots[keep], tcp[keep], spans[keep]
+    counts["material between the pads"] = len(rots)
     # Parallel jaws need the contact faces parallel to the approach: where the surface tapers along it (a dome,
     # a chamfer), the squeeze pushes the object out along the approach, and MuJoCo's soft friction lets it creep
     # until it squirts out during the lift. So the contact normals must be nearly perpendicular to the approach,
@@ -186,20 +200,24 @@ def sample_grasps(obj: ObjectSpec, seed: int = 0, max_grasps: int = 64, num_cont
             if along == 0.0 and across == 0.0:
                 keep &= np.abs(np.einsum("gk,gk->g", _sdf_normal(obj, q), rots[:, :, 2])) < MAX_TAPER
             rots, tcp, spans, y_axis = rots[keep], tcp[keep], spans[keep], y_axis[keep]
+    counts["faces under the whole pads"] = len(rots)
     subset = rng.permutation(len(rots))[:max_candidates]  # plenty to pick max_grasps from; bounds the cost
     rots, tcp, spans = rots[subset], tcp[subset], spans[subset]
     origins = tcp - TCP_OFFSET * rots[:, :, 2]
 
     # 3. Collision tests along the approach (grasp pose and 4 and 8 cm back) with the fingers open.
-    free = np.ones(len(rots), bool)
+    clear_of_object, clear_of_table = np.ones(len(rots), bool), np.ones(len(rots), bool)
     for back in (0.0, 0.5 * APPROACH_STANDOFF, APPROACH_STANDOFF):
         o = origins - back * rots[:, :, 2]
         local = np.einsum("gji,gmj->gmi", rots, collision_pts[None] - o[:, None])  # object points in hand frame
-        free &= ~np.any(hand_points_inside(local), axis=-1)
+        clear_of_object &= ~np.any(hand_points_inside(local), axis=-1)
         # Table: the plane z = -rest in the object frame (the object stands upright).
         low_box = np.min(np.einsum("gij,mj->gmi", rots, corners)[..., 2], axis=-1)
         low_palm = np.min(np.einsum("gij,mj->gmi", rots, palm_ends)[..., 2], axis=-1) - palm_r
-        free &= o[:, 2] + np.minimum(low_box, low_palm) > -rest + TABLE_MARGIN
+        clear_of_table &= o[:, 2] + np.minimum(low_box, low_palm) > -rest + TABLE_MARGIN
+    free = clear_of_object & clear_of_table
+    counts.update({"collision tests' subset": len(rots), "hand clear of the object": int(clear_of_object.sum()),
+                   "hand clear of the table": int(clear_of_table.sum()), "collision-free": int(free.sum())})
     rots, origins, spans = rots[free], origins[free], spans[free]
     if len(rots) == 0:
         return GraspSet(np.zeros((0, 4, 4)), np.zeros(0))
