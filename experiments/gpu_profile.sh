@@ -13,13 +13,10 @@ set -uo pipefail
 cmd=${1:?start or poll}
 logs=${2:?LOGDIR}
 meshes=.devcache/meshes/random_urdfs_500-999
+source experiments/device_job.sh
 case $cmd in
 start)
-  mkdir -p "$logs"
-  source experiments/device_setup.sh
-  nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv > "$logs/gpu.txt"
-  python3 -c "import jax, mujoco; print('jax', jax.__version__, 'mujoco', mujoco.__version__, jax.devices())" >> "$logs/gpu.txt"
-  export PYTHONUNBUFFERED=1
+  prepare_job "$logs"
   setsid nohup bash -c "
     XLA_FLAGS='--xla_dump_to=$logs/hlo --xla_dump_hlo_as_text --xla_dump_hlo_module_re=.*population_iteration.*' \
       timeout 600 /usr/bin/time -v python3 -m gatac_jax.sweep --algo tac --q 1.5,2.0 --seeds 0 --updates 411 \
@@ -42,11 +39,7 @@ start)
   ;;
 poll)
   out=${3:?OUTDIR}
-  limit=${4:?seconds}
-  end=$((SECONDS + limit))
-  while [ $SECONDS -lt $end ] && ! grep -q "all done" "$logs/status" 2>/dev/null; do sleep 5; done
-  cat "$logs/status" 2>/dev/null
-  tail -n 4 "$logs"/*.log
+  wait_for_status "$logs" "all done" "${4:?seconds}"
   # the logs, summaries and benchmark rows in one archive; the HLO and the trace apart (the larger files)
   tar czf "$out/profile_results.tgz" --exclude=trace --exclude=hlo "$logs"
   hlo=$(ls -S "$logs"/hlo/*after_optimizations.txt 2>/dev/null | head -1)

@@ -3,8 +3,7 @@
 # device tool's 10-minute calls: GA-TAC's 15 members (q 1.0-2.0 x seeds 0-2) in one vmapped program, GA-DDPG's and
 # BC's 3 members in two more, the three side by side, each member evaluated at its end (30 episodes x 3 evaluation
 # seeds per YCB proxy); then a resumed sweep of all three, which trains nothing more, writes the whole table. Each step's log and the results so far land in LOGDIR; `poll` copies them, packed
-# as one archive (the tool returns only a few files), to OUTDIR. Last, a jax.profiler trace of a 2-member population's
-# iterations 3-4 (issue 17 item 5), summarised by experiments/trace_summary.py.
+# as one archive (the tool returns only a few files), to OUTDIR. (A population's profile: experiments/gpu_profile.sh.)
 # Usage (repo root, device machine):
 #   bash experiments/gpu_table1.sh start LOGDIR          # returns at once; the sweep runs on under setsid
 #   bash experiments/gpu_table1.sh poll LOGDIR OUTDIR S   # waits up to S seconds for the end, then copies
@@ -15,13 +14,10 @@ logs=${2:?LOGDIR}
 # i.e. one batch per evaluation seed (9 objects x 30 episodes).
 sweep=(--q 1.0,1.2,1.5,1.8,2.0 --seeds 0,1,2 --no-progress --vectorise yes --eval-every 0 --table-num-envs 270
        --out runs/table1)
+source experiments/device_job.sh
 case $cmd in
 start)
-  mkdir -p "$logs"
-  source experiments/device_setup.sh
-  nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv > "$logs/gpu.txt"
-  python3 -c "import jax, mujoco; print('jax', jax.__version__, 'mujoco', mujoco.__version__, jax.devices())" >> "$logs/gpu.txt"
-  export PYTHONUNBUFFERED=1
+  prepare_job "$logs"
   # The three populations run side by side: their compiles (minutes of host CPU each) overlap on the machine's
   # cores, and their small kernels share the card. Each process takes a fixed share of the GPU memory instead of
   # JAX's default 75 %, which would leave the others none (the shares fit an H100's 80 GB as well as an H200).
@@ -33,22 +29,14 @@ start)
     done
     wait
     python3 -m gatac_jax.sweep --algo tac,ddpg,bc --resume ${sweep[*]} > $logs/all.log 2>&1; echo all exit \$? >> $logs/status
-    nvidia-smi --query-gpu=memory.used --format=csv >> $logs/gpu.txt
-    timeout 420 python3 -m gatac_jax.sweep --algo tac --q 1.5,2.0 --seeds 0 --updates 411 --eval-every 0 --no-table \
-      --no-progress --vectorise yes --profile $logs/trace --out runs/profile > $logs/profile.log 2>&1
-    echo profile exit \$? >> $logs/status
-    python3 experiments/trace_summary.py $logs/trace > $logs/trace_summary.txt 2>&1" > /dev/null 2>&1 &
+    nvidia-smi --query-gpu=memory.used --format=csv >> $logs/gpu.txt" > /dev/null 2>&1 &
   echo started
   ;;
 poll)
   out=${3:?OUTDIR}
-  limit=${4:?seconds}
-  end=$((SECONDS + limit))
-  while [ $SECONDS -lt $end ] && ! grep -q "profile exit" "$logs/status" 2>/dev/null; do sleep 5; done
-  cat "$logs/status" 2>/dev/null
-  tail -n 3 "$logs"/*.log
+  wait_for_status "$logs" "all exit" "${4:?seconds}"
   # the members' small files: metrics, timings, configs, evaluations, and the table
-  tar czf "$out/table1_results.tgz" --exclude=trace "$logs" $(ls runs/table1/table1.* runs/table1/success_vs_q.png \
+  tar czf "$out/table1_results.tgz" "$logs" $(ls runs/table1/table1.* runs/table1/success_vs_q.png \
     runs/table1/*/{metrics.csv,timing.csv,config.json,table_eval.json} 2>/dev/null)
   ls -la "$out"
   ;;
