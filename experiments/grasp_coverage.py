@@ -85,12 +85,13 @@ def main(argv=None) -> int:
     default = grasps.TABLE_MARGIN
     variants = {}
     for margin in args.table_margin:
-        grasps.TABLE_MARGIN = margin
-        rescued = [m for m in without if len(grasps.sample_grasps(by_name[m])) >= 2]
-        variants[str(margin)] = rescued
-        print(f"table margin {margin * 1000:.1f} mm (library: {default * 1000:.1f}): {len(rescued)} of the "
-              f"{len(without)} get grasps")
-    grasps.TABLE_MARGIN = default
+        grasps.TABLE_MARGIN = margin  # the sampler reads the module's constant; restored below
+        try:
+            variants[str(margin)] = [m for m in without if len(grasps.sample_grasps(by_name[m])) >= 2]
+        finally:
+            grasps.TABLE_MARGIN = default
+        print(f"table margin {margin * 1000:.1f} mm (library: {default * 1000:.1f}): {len(variants[str(margin)])} "
+              f"of the {len(without)} get grasps")
     if args.json:
         args.json.write_text(json.dumps({"meshes": rows, "without_grasps": without, "rescued_by_margin": variants},
                                         indent=1))

@@ -40,7 +40,8 @@ def parse_args(argv: list[str]) -> tuple[argparse.Namespace, TrainConfig, dict[s
                    help="continue from the latest checkpoint in --out, with the config it was written with; "
                         "options given must agree with it, except " + ", ".join(
                             "--" + f.replace("_", "-") for f in RESUMABLE_CHANGES))
-    p.add_argument("--profile", type=Path, help="write a jax.profiler trace of the third and fourth iterations to this folder")
+    p.add_argument("--profile", type=Path,
+                   help="write a jax.profiler trace of the third and fourth iterations to this folder")
     p.add_argument("--no-progress", action="store_true", help="plain log lines instead of the progress bar")
     args = p.parse_args(argv)
     overrides = cli.config_overrides(args, defaults)
