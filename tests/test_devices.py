@@ -15,7 +15,7 @@ from gatac_jax.config import EnvConfig
 from gatac_jax.env.grasp import GraspEnv
 from gatac_jax.learn import agent
 from gatac_jax.learn.losses import Hyper
-from gatac_jax.sim import object_spec
+from gatac_jax.sim import object_spec, scene
 from gatac_jax.sim.camera import CameraConfig
 from gatac_jax.training import episodes
 
@@ -29,8 +29,8 @@ def test_the_suite_has_two_cpu_devices_and_a_batch_is_spread_over_them():
     np.testing.assert_array_equal(np.asarray(spread), np.arange(8.0) * 2)
 
 
-def _episodes():
-    env = GraspEnv(object_spec.TEST_BOX, EnvConfig(horizon=5, camera=CameraConfig(8, 8)))
+def _episodes(obj=object_spec.TEST_BOX):
+    env = GraspEnv(obj, EnvConfig(horizon=5, camera=CameraConfig(8, 8)))
 
     def act(obs, key):
         # Depends on the observation and on a batch-wide draw, as the learner's sampled actions do.
@@ -52,6 +52,17 @@ def test_env_episodes_spread_over_devices_end_as_those_of_one_device(monkeypatch
     for name in ("success", "fell", "diverged", "steps", "reset_ok"):
         np.testing.assert_array_equal(spread[name], single[name], err_msg=name)
     assert np.all(spread["steps"] > 0)
+
+
+def test_a_jitted_batch_over_two_devices_may_close_over_the_mjx_model():
+    # An env whose object is compiled into the scene closes over the object's hull (`_impl.mesh_convex`). JAX
+    # hoists the larger of such constants (here the 12-gon prism's (14, 12, 3) faces) out of the program, and
+    # one committed to a device was refused beside a batch over two (`scene.put_model`).
+    can = object_spec.cylinder("can", radius=0.03, half_height=0.05, mass=0.3)
+    faces = scene.put_model(scene.build_model(can)[0])._impl.mesh_convex[0].face
+    spread = jax.jit(lambda x: jax_setup.shard_batch(x) * jnp.max(faces[..., 2]))(jnp.ones(4))
+    assert len(spread.sharding.device_set) == 2
+    np.testing.assert_allclose(np.asarray(spread), np.max(np.asarray(faces)[..., 2]))
 
 
 def _update(batch):

@@ -11,6 +11,8 @@ import dataclasses
 import importlib.resources
 from pathlib import Path
 
+import jax
+import jax.numpy as jnp
 import mujoco
 import numpy as np
 from mujoco import mjx
@@ -152,5 +154,11 @@ def index_model(model: mujoco.MjModel) -> SceneIndex:
 
 
 def put_model(model: mujoco.MjModel) -> mjx.Model:
-    """Transfers the model to the default JAX device with the pure-JAX MJX implementation."""
-    return mjx.put_model(model, impl="jax")
+    """The pure-JAX MJX model of `model`, its arrays uncommitted to any device.
+
+    `mjx.put_model` commits every array to the default device. A jitted function that closes over such an array
+    (an env whose object is compiled into the scene closes over its hull, `_impl.mesh_convex`) then cannot lay
+    its batch over several devices (`jax_setup.shard_batch`): JAX refuses a constant on device 0 beside a
+    sharding over devices 0 and 1. Uncommitted arrays follow the computation instead."""
+    return jax.tree.map(lambda x: jnp.asarray(np.asarray(x)) if isinstance(x, jax.Array) else x,
+                        mjx.put_model(model, impl="jax"))
