@@ -7,8 +7,10 @@
 #    procedural training shapes in their primitive slots on the same card, without a camera and with 56 x 56.
 # Carry .wheels and .devcache (the grasp-set cache in .devcache/objects, the 500 OBJs in .devcache/meshes).
 # Usage (repo root, device machine):
-#   bash experiments/gpu_profile.sh start LOGDIR          # returns at once
+#   bash experiments/gpu_profile.sh start LOGDIR [STEPS]  # returns at once
 #   bash experiments/gpu_profile.sh poll LOGDIR OUTDIR S   # waits up to S seconds for the end, then copies
+# STEPS: all (the default), profile (step 1 alone) or bench (step 2 alone; CAMERAS='none,56x56' by default, the
+# mesh rows' cameras; the primitive rows always take both).
 set -uo pipefail
 cmd=${1:?start or poll}
 logs=${2:?LOGDIR}
@@ -16,8 +18,11 @@ meshes=.devcache/meshes/random_urdfs_500-999
 source experiments/device_job.sh
 case $cmd in
 start)
+  steps=${3:-all}
+  case $steps in all|profile|bench) ;; *) echo "error: STEPS must be all, profile or bench, not $steps"; exit 2;; esac
   prepare_job "$logs"
   setsid nohup bash -c "
+    [ $steps = bench ] || {
     XLA_FLAGS='--xla_dump_to=$logs/hlo --xla_dump_hlo_as_text --xla_dump_hlo_module_re=.*population_iteration.*' \
       timeout 600 /usr/bin/time -v python3 -m gatac_jax.sweep --algo tac --q 1.5,2.0 --seeds 0 --updates 411 \
       --eval-every 0 --no-table --no-progress --vectorise yes --profile $logs/trace --out runs/profile \
@@ -27,7 +32,8 @@ start)
     python3 experiments/trace_summary.py $logs/trace --top 40 --by-kind > $logs/trace_kinds.txt 2>&1
     python3 experiments/trace_summary.py $logs/trace --top 40 > $logs/trace_names.txt 2>&1
     [ -n \"\$hlo\" ] && python3 experiments/trace_summary.py $logs/trace --top 40 --hlo \$hlo > $logs/trace_ops.txt 2>&1
-    for row in 'mesh none,56x56' 'train none,56x56'; do
+    }
+    [ $steps = profile ] || for row in 'train none,56x56' 'mesh ${CAMERAS:-none,56x56}'; do
       set -- \$row
       case \$1 in mesh) objects=\"--objects $meshes --scale 0.015\";; *) objects='--objects train';; esac
       timeout 600 /usr/bin/time -v python3 -m gatac_jax.bench env --batch 16384 --steps 10 --camera \$2 \$objects \
