@@ -1,7 +1,9 @@
 """Mesh folders as object sets (issue 23): per-file caches keyed by content, progress, lists of sets, and the
 objects without grasps that a set leaves out."""
 
+import functools
 import logging
+import os
 import shutil
 
 import numpy as np
@@ -116,6 +118,15 @@ def test_progress_lines_give_the_count_the_time_and_what_is_left(monkeypatch, ca
     assert lines[0] == "squares: 1/3, 0 s, about 0 s left"
     assert lines[1].startswith("squares: 2/3, 0 s, about ") and lines[1].endswith(" left")
     assert lines[-1] == "squares: 3 in 0 s"
+
+
+def test_spawned_workers_keep_jax_off_the_gpu(monkeypatch):
+    # On a GPU machine each worker that touched JAX took a share of the card's memory: they must see the CPU only,
+    # and the parent's own setting is left as it was.
+    monkeypatch.delenv("JAX_PLATFORMS", raising=False)
+    out = list(library.parallel_map(functools.partial(os.getenv, "JAX_PLATFORMS"), ["unset"] * 5, "env", workers=2))
+    assert [v for _, v in out] == ["cpu"] * 5
+    assert "JAX_PLATFORMS" not in os.environ
 
 
 def test_a_list_of_sets_is_one_set_and_names_stay_unique(tmp_path, counted):

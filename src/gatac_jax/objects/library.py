@@ -16,6 +16,7 @@ seconds and a last one with the total time).
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import functools
 import hashlib
@@ -123,6 +124,22 @@ def _duration(seconds: float) -> str:
     return f"{seconds // 60} min {seconds % 60:02d} s" if seconds >= 60 else f"{seconds} s"
 
 
+@contextlib.contextmanager
+def _cpu_only_children() -> Iterator[None]:
+    """Processes spawned inside get `JAX_PLATFORMS=cpu`. The workers do numpy work, but importing the package
+    may touch JAX; on a GPU machine each of them then took a share of the card's memory, and 16 of them ran the
+    training process out of it (seen on an H200, 2026-12-25)."""
+    before = os.environ.get("JAX_PLATFORMS")
+    os.environ["JAX_PLATFORMS"] = "cpu"
+    try:
+        yield
+    finally:
+        if before is None:
+            del os.environ["JAX_PLATFORMS"]
+        else:
+            os.environ["JAX_PLATFORMS"] = before
+
+
 def parallel_map(fn: Callable[[Any], Any], items: Sequence[Any], what: str, workers: int | None = None
                  ) -> Iterator[tuple[int, Any]]:
     """Yields (i, fn(items[i])) in order, over `workers` spawned processes (default one per core) when there are
@@ -147,7 +164,7 @@ def parallel_map(fn: Callable[[Any], Any], items: Sequence[Any], what: str, work
             progress_log.info("%s: %d/%d, %s, about %s left", what, done, n, _duration(now - t0), _duration(left))
 
     if workers > 1 and n > 4:
-        with multiprocessing.get_context("spawn").Pool(workers) as pool:
+        with _cpu_only_children(), multiprocessing.get_context("spawn").Pool(workers) as pool:
             for i, result in enumerate(pool.imap(fn, items)):
                 yield i, result
                 report(i + 1)
