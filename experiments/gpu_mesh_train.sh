@@ -47,7 +47,8 @@ start)
 poll)
   out=${3:?OUTDIR}
   wait_for_status "$logs" "all done" "${4:?seconds}"
-  tar czf "$out/mesh_train_results.tgz" "$logs" $(ls runs/{mesh,default}/{metrics.csv,timing.csv,config.json} 2>/dev/null)
+  tar czf "$out/mesh_train_results.tgz" "$logs" \
+    $(ls runs/{mesh,default}/{metrics.csv,timing.csv,config.json} 2>/dev/null)
   cat "$logs"/eval_*.log 2>/dev/null | grep -E "overall|^object" 
   ls -la "$out"
   ;;
