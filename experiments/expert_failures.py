@@ -13,8 +13,10 @@ grasp (objects 0, S, 2S, ... for `--stride` S), `--episodes` each, and sorts eve
   during the approach (the hand ran into it on the way);
 - closed, not lifted: the expert reached its grasp with the object in place (within `--push`), closed and lifted,
   and the object stayed behind or slipped out (the grasp did not hold).
-For each outcome it prints the count, the median approach angle of the chosen grasp (degrees from straight down)
-and the median object height (m, the upright object's extent in z). The JSON has one row per episode. Bad input:
+For each outcome it prints the count, the median approach angle of the chosen grasp (degrees from straight down),
+the median object height (m, the upright object's extent in z), the median displacement before the close (m)
+and the median first step that starts with the object moved by more than `--push` (among the episodes where it
+moved; the expert reaches its standoff at step 14 and then approaches). The JSON has one row per episode. Bad input:
 one `error:` line, exit 2.
 """
 
@@ -105,12 +107,15 @@ def main(argv: list[str] | None = None) -> int:
         end = int(np.argmax(out["at_grasp"][i])) if reached else int(np.sum(acting))
         pos = out["object_pose"][i, :, :3]
         moved = float(np.linalg.norm(pos[min(end, len(pos) - 1)] - pos[0]))
+        # The first policy step that starts with the object more than --push from where it started (-1: never).
+        away = np.linalg.norm(pos - pos[0], axis=1) > args.push
+        first_moved = int(np.argmax(away)) if away.any() else -1
         goal = out["goals"][i, 0]
         grasp_z = out["hand_rot"][i, 0] @ np.asarray(geometry.quat_wxyz_to_matrix(
             jnp.asarray(goal[:4] / np.linalg.norm(goal[:4]))))[:, 2]
         rows.append({"object": lib.objects[m].name, "outcome": outcome_of(
             bool(out["success"][i]), bool(out["reset_ok"][i]), bool(out["fell"][i]), reached, moved, args.push),
-            "moved_before_close": moved, "steps": int(out["steps"][i]),
+            "moved_before_close": moved, "first_moved_step": first_moved, "steps": int(out["steps"][i]),
             "approach_deg": float(np.degrees(np.arccos(np.clip(-grasp_z[2], -1.0, 1.0)))),
             "height": heights[m],
             "grasps": int(lib.grasp_valid[m].sum())})
@@ -119,14 +124,17 @@ def main(argv: list[str] | None = None) -> int:
     for r in rows:
         by[r["outcome"]].append(r)
     print(f"{len(rows)} episodes on {len(chosen)} objects of {len(lib.objects)} with a grasp")
-    print(f"{'outcome':<22} {'episodes':>8} {'share':>6} {'approach deg':>12} {'height m':>9} {'moved m':>8}")
+    print(f"{'outcome':<22} {'episodes':>8} {'share':>6} {'approach deg':>12} {'height m':>9} {'moved m':>8} "
+          f"{'moved from step':>15}")
     for name in OUTCOMES:
         group = by.get(name, [])
         if not group:
             continue
         med = {k: float(np.median([r[k] for r in group])) for k in ("approach_deg", "height", "moved_before_close")}
+        starts = [r["first_moved_step"] for r in group if r["first_moved_step"] >= 0]
+        start = f"{np.median(starts):.0f} ({len(starts)})" if starts else "-"
         print(f"{name:<22} {len(group):>8} {len(group) / len(rows):>6.2f} {med['approach_deg']:>12.0f} "
-              f"{med['height']:>9.3f} {med['moved_before_close']:>8.3f}")
+              f"{med['height']:>9.3f} {med['moved_before_close']:>8.3f} {start:>15}")
     if args.json:
         with open(args.json, "w") as f:
             json.dump({"objects": args.objects, "scale": args.scale, "push": args.push, "rows": rows}, f, indent=2)
