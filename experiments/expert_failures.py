@@ -1,7 +1,7 @@
 """How the expert fails on an object set: each failed episode sorted by what the trajectory shows (issue 23, item 5).
 
     .venv/bin/python experiments/expert_failures.py --objects DIR --scale S [--stride 4] [--meshes 84]
-        [--episodes 1] [--num-envs 84] [--push 0.01] [--seed 0] [--json FILE]
+        [--episodes 1] [--num-envs 84] [--push 0.01] [--pose set|upright|stable] [--seed 0] [--json FILE]
 
 Runs the expert as the gate does (no camera, no DART) in the set's shared env on `--meshes` of its objects with a
 grasp (objects 0, S, 2S, ... for `--stride` S), `--episodes` each, and sorts every episode into one outcome:
@@ -13,6 +13,12 @@ grasp (objects 0, S, 2S, ... for `--stride` S), `--episodes` each, and sorts eve
   during the approach (the hand ran into it on the way);
 - closed, not lifted: the expert reached its grasp with the object in place (within `--push`), closed and lifted,
   and the object stayed behind or slipped out (the grasp did not hold).
+`--pose` (an experiment; the import itself always stands a mesh on its lowest point): `set` (the default) runs
+the chosen objects in the env of the whole set, with the set's grasps; `upright` and `stable` build an env of the
+chosen objects alone, with grasp sets sampled for that pose: `upright` as imported, `stable` with every object
+whose centre of mass lies outside its support re-posed onto its most probable stable pose (trimesh's
+`compute_stable_poses` on the union of its convex parts, with the parts' centre of mass). An object left without
+a grasp counts as the outcome "no grasp".
 For each outcome it prints the count, the median approach angle of the chosen grasp (degrees from straight down),
 the median object height (m, the upright object's extent in z), the median displacement before the close (m)
 and the median first step that starts with the object moved by more than `--push` (among the episodes where it
@@ -28,8 +34,10 @@ import json
 import sys
 
 import numpy as np
+from expert_runs import episodes_program, load_set, run_all, spread
 
-OUTCOMES = ("lifted", "reset failed", "fell", "never at its grasp", "pushed, then closed", "closed, not lifted")
+OUTCOMES = ("lifted", "no grasp", "reset failed", "fell", "never at its grasp", "pushed, then closed",
+            "closed, not lifted")
 
 
 def outcome_of(success: bool, reset_ok: bool, fell: bool, reached: bool, moved: float, push: float) -> str:
@@ -46,6 +54,55 @@ def outcome_of(success: bool, reset_ok: bool, fell: bool, reached: bool, moved: 
     return "pushed, then closed" if moved > push else "closed, not lifted"
 
 
+def part_vertices(part) -> np.ndarray:
+    """A mesh part's vertices (V, 3) in the object frame (m)."""
+    from gatac_jax.sim.object_spec import quat_to_matrix
+
+    return np.asarray(part.vertices) @ quat_to_matrix(np.asarray(part.quat, float)).T + np.asarray(part.pos)
+
+
+def centre_of_mass(obj) -> tuple[np.ndarray, list]:
+    """The volume-weighted centroid (3,) of `obj`'s convex mesh parts (uniform density, object frame, m) and the
+    parts' hulls (trimesh)."""
+    import trimesh
+
+    hulls = [trimesh.convex.convex_hull(part_vertices(p)) for p in obj.parts]
+    volumes = np.array([h.volume for h in hulls])
+    return (np.array([h.center_mass for h in hulls]) * volumes[:, None]).sum(0) / volumes.sum(), hulls
+
+
+def over_support(com: np.ndarray, vertices: np.ndarray, tolerance: float = 1e-3) -> bool:
+    """Whether `com` (3,) lies above the convex hull of the `vertices` (N, 3) within `tolerance` m of their
+    lowest z (False for a support of a point or a line)."""
+    import scipy.spatial
+
+    low = vertices[vertices[:, 2] < vertices[:, 2].min() + tolerance][:, :2]
+    try:
+        return bool(scipy.spatial.Delaunay(low).find_simplex(com[:2]) >= 0)
+    except scipy.spatial.QhullError:
+        return False
+
+
+def stable_pose(obj):
+    """`obj` itself when its centre of mass is over its support, else `obj` rotated onto its most probable
+    stable pose and re-centred on its bounding box (mesh parts only)."""
+    import dataclasses
+
+    import trimesh
+
+    com, hulls = centre_of_mass(obj)
+    if over_support(com, np.concatenate([h.vertices for h in hulls])):
+        return obj
+    transforms, _ = trimesh.poses.compute_stable_poses(trimesh.util.concatenate(hulls), center_mass=com)
+    rot = transforms[0][:3, :3]
+    verts = [part_vertices(p) @ rot.T for p in obj.parts]
+    everything = np.concatenate(verts)
+    centre = (everything.min(0) + everything.max(0)) / 2
+    parts = tuple(dataclasses.replace(p, vertices=tuple(map(tuple, v - centre)), pos=(0.0, 0.0, 0.0),
+                                      quat=(1.0, 0.0, 0.0, 0.0)) for p, v in zip(obj.parts, verts))
+    return dataclasses.replace(obj, parts=parts)
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--objects", required=True, help="an object set (as train's --objects)")
@@ -55,6 +112,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--episodes", type=int, default=1, help="episodes per object (default 1)")
     p.add_argument("--num-envs", type=int, default=84, help="envs per batch (default 84)")
     p.add_argument("--push", type=float, default=0.01, help="m the object may move before the close (default 0.01)")
+    p.add_argument("--pose", choices=("set", "upright", "stable"), default="set",
+                   help="set: the whole set's env and grasps; upright / stable: the chosen objects alone, grasps "
+                        "sampled for that pose (see above)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", help="write the per-episode rows to this file")
     args = p.parse_args(argv)
@@ -62,42 +122,40 @@ def main(argv: list[str] | None = None) -> int:
         print("error: --stride, --meshes, --episodes and --num-envs must be >= 1, --push > 0", file=sys.stderr)
         return 2
 
-    from gatac_jax.jax_setup import enable_compilation_cache, use_every_cpu_core
+    from gatac_jax.jax_setup import enable_compilation_cache
 
-    use_every_cpu_core()
     enable_compilation_cache()
     import jax
     import jax.numpy as jnp
 
-    from gatac_jax.config import EnvConfig
-    from gatac_jax.env.grasp import GraspEnv
-    from gatac_jax.expert.episodes import DartConfig, expert_episodes
-    from gatac_jax.expert.policy import Expert
-    from gatac_jax.objects import library
-    from gatac_jax.objects.mesh_import import MeshImportError
     from gatac_jax.objects.surface import object_mesh
     from gatac_jax.sim import geometry
 
-    try:
-        lib = library.load(args.objects, args.scale)
-    except (MeshImportError, ValueError) as err:
-        print(f"error: {err}", file=sys.stderr)
+    lib = load_set(args.objects, args.scale)
+    if lib is None:
         return 2
-    env = GraspEnv(lib.objects, EnvConfig(camera=None))
-    expert = Expert(env, lib.grasp_poses, lib.grasp_valid)
-    run = jax.jit(lambda keys, ids: expert_episodes(env, expert, keys, ids, DartConfig()))
+    from gatac_jax.objects.library import compute_grasps
 
-    chosen = list(range(0, len(lib.objects), args.stride))[:args.meshes]
+    chosen = spread(len(lib.objects), 0, args.stride, args.meshes)
+    objects, poses, valid = lib.objects, lib.grasp_poses, lib.grasp_valid
+    no_grasp = []
+    if args.pose != "set":
+        picked = tuple(lib.objects[m] for m in chosen)
+        if args.pose == "stable":
+            picked = tuple(stable_pose(o) for o in picked)
+        arrays = compute_grasps(picked)
+        keep = arrays["grasp_valid"].sum(1) > 0
+        no_grasp = [o.name for o, k in zip(picked, keep) if not k]
+        objects = tuple(o for o, k in zip(picked, keep) if k)
+        poses, valid = arrays["grasp_poses"][keep], arrays["grasp_valid"][keep]
+        print(f"{args.pose}: {sum(o is not p for o, p in zip(picked, (lib.objects[m] for m in chosen)))} of "
+              f"{len(picked)} objects re-posed, {len(no_grasp)} left without a grasp")
+        chosen = list(range(len(objects)))
     ids = np.repeat(chosen, args.episodes)
-    keys = jax.random.split(jax.random.PRNGKey(args.seed), len(ids))
-    pad = (-len(ids)) % args.num_envs
-    all_ids, all_keys = np.concatenate([ids, np.repeat(ids[:1], pad)]), jnp.concatenate(
-        [keys, jnp.repeat(keys[:1], pad, axis=0)])
-    parts = [jax.device_get(run(all_keys[s:s + args.num_envs], jnp.asarray(all_ids[s:s + args.num_envs], jnp.int32)))
-             for s in range(0, len(all_ids), args.num_envs)]
-    out = {k: np.concatenate([part[k] for part in parts])[:len(ids)] for k in parts[0]}
+    out = run_all(episodes_program(objects, poses, valid),
+                  jax.random.split(jax.random.PRNGKey(args.seed), len(ids)), ids, args.num_envs)
 
-    heights = {m: float(np.ptp(object_mesh(lib.objects[m]).bounds[:, 2])) for m in chosen}
+    heights = {m: float(np.ptp(object_mesh(objects[m]).bounds[:, 2])) for m in chosen}
     rows = []
     for i, m in enumerate(ids):
         acting = out["policy_step"][i]
@@ -113,12 +171,13 @@ def main(argv: list[str] | None = None) -> int:
         goal = out["goals"][i, 0]
         grasp_z = out["hand_rot"][i, 0] @ np.asarray(geometry.quat_wxyz_to_matrix(
             jnp.asarray(goal[:4] / np.linalg.norm(goal[:4]))))[:, 2]
-        rows.append({"object": lib.objects[m].name, "outcome": outcome_of(
+        rows.append({"object": objects[m].name, "outcome": outcome_of(
             bool(out["success"][i]), bool(out["reset_ok"][i]), bool(out["fell"][i]), reached, moved, args.push),
             "moved_before_close": moved, "first_moved_step": first_moved, "steps": int(out["steps"][i]),
             "approach_deg": float(np.degrees(np.arccos(np.clip(-grasp_z[2], -1.0, 1.0)))),
             "height": heights[m],
-            "grasps": int(lib.grasp_valid[m].sum())})
+            "grasps": int(valid[m].sum())})
+    rows += [{"object": name, "outcome": "no grasp", "grasps": 0} for name in no_grasp for _ in range(args.episodes)]
 
     by = collections.defaultdict(list)
     for r in rows:
@@ -129,6 +188,9 @@ def main(argv: list[str] | None = None) -> int:
     for name in OUTCOMES:
         group = by.get(name, [])
         if not group:
+            continue
+        if name == "no grasp":
+            print(f"{name:<22} {len(group):>8} {len(group) / len(rows):>6.2f}")
             continue
         med = {k: float(np.median([r[k] for r in group])) for k in ("approach_deg", "height", "moved_before_close")}
         starts = [r["first_moved_step"] for r in group if r["first_moved_step"] >= 0]

@@ -21,19 +21,7 @@ import sys
 import time
 
 import numpy as np
-
-
-def run_all(run_batch, keys, ids, batch: int) -> np.ndarray:
-    """success (N,) bool of the episodes (keys (N, 2), ids (N,)) in batches of `batch` (the last one padded)."""
-    import jax.numpy as jnp
-
-    n = len(ids)
-    pad = (-n) % batch
-    keys = jnp.concatenate([keys, jnp.repeat(keys[:1], pad, axis=0)])
-    ids = np.concatenate([ids, np.repeat(ids[:1], pad)])
-    out = [np.asarray(run_batch(keys[s:s + batch], jnp.asarray(ids[s:s + batch], jnp.int32))["success"])
-           for s in range(0, n + pad, batch)]
-    return np.concatenate(out)[:n].astype(bool)
+from expert_runs import episodes_program, load_set, run_all, spread
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -58,41 +46,30 @@ def main(argv: list[str] | None = None) -> int:
     import jax
     from scipy.stats import fisher_exact
 
-    from gatac_jax.config import EnvConfig
-    from gatac_jax.env.grasp import GraspEnv
-    from gatac_jax.expert.episodes import DartConfig, expert_episodes
-    from gatac_jax.expert.policy import Expert
-    from gatac_jax.objects import library
-    from gatac_jax.objects.mesh_import import MeshImportError
     from gatac_jax.training.evaluation import wilson_interval
 
-    try:
-        lib = library.load(args.objects, args.scale)
-    except (MeshImportError, ValueError) as err:
-        print(f"error: {err}", file=sys.stderr)
+    lib = load_set(args.objects, args.scale)
+    if lib is None:
         return 2
-    config = EnvConfig(camera=None)
 
-    def runner(objects, poses, valid):
-        env = GraspEnv(objects, config)
-        expert = Expert(env, poses, valid)
-        return jax.jit(lambda keys, ids: expert_episodes(env, expert, keys, ids, DartConfig()))
+    def success(program, keys, ids) -> np.ndarray:
+        return run_all(program, keys, ids, args.num_envs)["success"].astype(bool)
 
-    chosen = list(range(args.start, len(lib.objects), args.stride))[:args.meshes]
+    chosen = spread(len(lib.objects), args.start, args.stride, args.meshes)
     keys = {m: jax.random.split(jax.random.fold_in(jax.random.PRNGKey(args.seed), m), args.episodes)
             for m in chosen}
     t0 = time.perf_counter()
-    shared = run_all(runner(lib.objects, lib.grasp_poses, lib.grasp_valid),
+    shared = success(episodes_program(lib.objects, lib.grasp_poses, lib.grasp_valid),
                      jax.numpy.concatenate([keys[m] for m in chosen]),
-                     np.repeat(chosen, args.episodes), args.num_envs).reshape(len(chosen), args.episodes)
+                     np.repeat(chosen, args.episodes)).reshape(len(chosen), args.episodes)
     print(f"shared env of {len(lib.objects)} objects: {len(chosen)} x {args.episodes} episodes in "
           f"{time.perf_counter() - t0:.0f} s (compile included)", flush=True)
     rows = []
     print(f"{'object':<24} {'in slot':>16} {'alone':>16} {'same':>6} {'Fisher p':>9}")
     for row, m in enumerate(chosen):
         t0 = time.perf_counter()
-        alone = run_all(runner((lib.objects[m],), lib.grasp_poses[m:m + 1], lib.grasp_valid[m:m + 1]), keys[m],
-                        np.zeros(args.episodes, int), args.num_envs)
+        alone = success(episodes_program((lib.objects[m],), lib.grasp_poses[m:m + 1], lib.grasp_valid[m:m + 1]),
+                        keys[m], np.zeros(args.episodes, int))
         a, b = int(shared[row].sum()), int(alone.sum())
         (lo_s, hi_s), (lo_a, hi_a) = (tuple(float(x) for x in wilson_interval(np.array(k / args.episodes),
                                                                                np.array(args.episodes)))
