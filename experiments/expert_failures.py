@@ -126,10 +126,9 @@ def main(argv: list[str] | None = None) -> int:
 
     enable_compilation_cache()
     import jax
-    import jax.numpy as jnp
 
     from gatac_jax.objects.surface import object_mesh
-    from gatac_jax.sim import geometry
+    from gatac_jax.sim.object_spec import quat_to_matrix
 
     lib = load_set(args.objects, args.scale)
     if lib is None:
@@ -169,8 +168,7 @@ def main(argv: list[str] | None = None) -> int:
         away = np.linalg.norm(pos - pos[0], axis=1) > args.push
         first_moved = int(np.argmax(away)) if away.any() else -1
         goal = out["goals"][i, 0]
-        grasp_z = out["hand_rot"][i, 0] @ np.asarray(geometry.quat_wxyz_to_matrix(
-            jnp.asarray(goal[:4] / np.linalg.norm(goal[:4]))))[:, 2]
+        grasp_z = out["hand_rot"][i, 0] @ quat_to_matrix(goal[:4] / np.linalg.norm(goal[:4]))[:, 2]
         rows.append({"object": objects[m].name, "outcome": outcome_of(
             bool(out["success"][i]), bool(out["reset_ok"][i]), bool(out["fell"][i]), reached, moved, args.push),
             "moved_before_close": moved, "first_moved_step": first_moved, "steps": int(out["steps"][i]),
