@@ -40,9 +40,9 @@ def counted(tmp_path, monkeypatch):
         calls["import"].append(path.name)
         return real_import(path, scale)
 
-    def grasps_of(obj, max_grasps=library.MAX_GRASPS):
+    def grasps_of(obj, max_grasps=library.MAX_GRASPS, fingertip_fallback=False):
         calls["grasps"].append(obj.name)
-        return real_grasps(obj, max_grasps)
+        return real_grasps(obj, max_grasps, fingertip_fallback)
 
     monkeypatch.setattr(library, "import_object", import_object)
     monkeypatch.setattr(library, "_grasps_of", grasps_of)
@@ -60,7 +60,8 @@ def test_a_second_run_pays_nothing_and_the_cache_follows_file_contents(tmp_path,
     # The first run says what it builds and how long it took.
     lines = [r.getMessage() for r in caplog.records if r.name == "gatac_jax.progress"]
     assert any(line.startswith(f"importing meshes of {first}: 2 in ") for line in lines), lines
-    assert any(line.startswith("grasp sets: 2 in ") for line in lines), lines
+    # The import samples their grasp sets (the pose a mesh is placed in depends on them): no second pass.
+    assert not any(line.startswith("grasp sets:") for line in lines), lines
 
     counted["import"].clear(), counted["grasps"].clear()
     again = library.load(str(first), SCALE)
@@ -145,9 +146,10 @@ def test_a_list_of_sets_is_one_set_and_names_stay_unique(tmp_path, counted):
     with pytest.raises(ValueError, match="an empty name"):
         library.object_set("train,")
     # A bad member of a list fails before the others are built (train's 500 grasp sets took minutes).
+    counted["import"].clear(), counted["grasps"].clear()
     with pytest.raises(ValueError, match=f"'{folder}': a mesh path needs an explicit scale"):
         library.load(f"train,{folder}", None, count=3)
-    assert counted["grasps"] == []
+    assert counted == {"import": [], "grasps": []}
 
 
 def test_objects_without_grasps_are_left_out_and_named(tmp_path, counted, caplog):

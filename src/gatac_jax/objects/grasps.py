@@ -26,6 +26,12 @@ APPROACH_STANDOFF = 0.08  # m: the expert's standoff, swept for collisions
 COLLISION_MARGIN = 0.003  # m
 TABLE_MARGIN = 0.008  # m between the lowest hand point and the table top
 DEPTHS = (0.0, 0.01, 0.02)  # m: the TCP at the contact midpoint or this much deeper along the approach
+# Fingertip grasps (`sample_grasps(fingertips=True)`): the TCP this far short of the contacts' midpoint, with material
+# needed only under the pads' outer half. A low object (3 cm, as most random_urdfs meshes lie) has no grasp at
+# DEPTHS: a top-down grasp puts the fingertips 9.5 mm below the TCP, within TABLE_MARGIN of the table, and the full
+# pad height (2 x PAD_REACH) of material leaves no TCP height between. The library samples them only for imported
+# meshes that have no grasp otherwise (`library._grasps_of`).
+FINGERTIP_DEPTHS = (-0.003, -0.006, -0.009)
 PAD_REACH = 0.010  # m either side of the TCP along the approach that must hold material (pads: +-9.5 mm)
 PAD_HALF_WIDTH = 0.012  # m either side of the TCP along hand x that must hold material (pads: +-8.75 mm,
 # plus 3 mm for where the hand really stops: a pad over an edge spins the object out of the grip)
@@ -123,8 +129,11 @@ def _frames(y_axes: np.ndarray, approaches_per_pair: int) -> np.ndarray:
 
 def sample_grasps(obj: ObjectSpec, seed: int = 0, max_grasps: int = 64, num_contacts: int = 400,
                   approaches_per_pair: int = 8, surface_samples: int = 1500,
-                  max_candidates: int = MAX_CANDIDATES, counts: dict[str, int] | None = None) -> GraspSet:
-    """Collision-free antipodal grasps of `obj` upright on the table (see the module docstring).
+                  max_candidates: int = MAX_CANDIDATES, counts: dict[str, int] | None = None,
+                  fingertips: bool = False) -> GraspSet:
+    """Collision-free antipodal grasps of `obj` upright on the table (see the module docstring). With
+    `fingertips`, grasps on the pads' outer half instead (`FINGERTIP_DEPTHS`): the TCP raised above the contacts'
+    midpoint, material required from the TCP to the fingertips only.
 
     Returns at most `max_grasps`, spread over the candidates; every grasp is also present flipped by pi about its
     approach axis (the same grip for the symmetric gripper), so the expert can pick the one nearer the hand.
@@ -170,17 +179,19 @@ def sample_grasps(obj: ObjectSpec, seed: int = 0, max_grasps: int = 64, num_cont
     # 2. Approach directions around each finger axis; hand frame rotations; the TCP at the contact midpoint or
     # pushed deeper along the approach, as long as material fills the pads' height (+-PAD_REACH around the TCP)
     # between the fingers: a grasp on the very edge of a face would slip out.
-    rots = np.repeat(_frames(y_axes, approaches_per_pair), len(DEPTHS), axis=0)
-    tcp = np.repeat(np.repeat(centres, approaches_per_pair, axis=0), len(DEPTHS), axis=0)
-    depth = np.tile(DEPTHS, len(centres) * approaches_per_pair)
-    spans = np.repeat(np.linalg.norm(p2 - p1, axis=-1), approaches_per_pair * len(DEPTHS))
+    depths = FINGERTIP_DEPTHS if fingertips else DEPTHS
+    reach = (0.0, PAD_REACH) if fingertips else (-PAD_REACH, PAD_REACH)  # along the approach, from the TCP
+    rots = np.repeat(_frames(y_axes, approaches_per_pair), len(depths), axis=0)
+    tcp = np.repeat(np.repeat(centres, approaches_per_pair, axis=0), len(depths), axis=0)
+    depth = np.tile(depths, len(centres) * approaches_per_pair)
+    spans = np.repeat(np.linalg.norm(p2 - p1, axis=-1), approaches_per_pair * len(depths))
     tcp = tcp + depth[:, None] * rots[:, :, 2]
     approach = rots[:, :, 2]
     # Top-down or horizontal approaches only: diagonal ones put the pads' contact lines across box edges and
     # slipped in the lift; coming from below is impossible on a table.
     keep = (approach[:, 2] < -0.95) | (np.abs(approach[:, 2]) < 0.1)
     counts["top-down or horizontal approach"] = int(keep.sum())
-    for along in (-PAD_REACH, 0.0, PAD_REACH):
+    for along in (reach[0], 0.0, reach[1]):
         keep &= signed_distance(obj, tcp + along * approach) < -0.001
     rots, tcp, spans = rots[keep], tcp[keep], spans[keep]
     counts["material between the pads"] = len(rots)
@@ -191,7 +202,7 @@ def sample_grasps(obj: ObjectSpec, seed: int = 0, max_grasps: int = 64, num_cont
     # The pads are also PAD_HALF_WIDTH wide along hand x: the face must continue under the whole pad there
     # too, or a grasp near an edge holds on a sliver and the squeeze pushes the pads past each other.
     y_axis = rots[:, :, 1]
-    offsets = [(0.0, 0.0), (-PAD_REACH, 0.0), (PAD_REACH, 0.0), (0.0, -PAD_HALF_WIDTH), (0.0, PAD_HALF_WIDTH)]
+    offsets = [(0.0, 0.0), (reach[0], 0.0), (reach[1], 0.0), (0.0, -PAD_HALF_WIDTH), (0.0, PAD_HALF_WIDTH)]
     for along, across in offsets:
         for side in (-0.5, 0.5):
             q = tcp + along * rots[:, :, 2] + across * rots[:, :, 0] + side * spans[:, None] * y_axis

@@ -6,7 +6,8 @@ Caches live in `$GATAC_JAX_CACHE/objects` (default `~/.cache/gatac_jax/objects`)
 
 - the procedural and proxy sets' grasp sets (`grasps.py`), one file per set (`train-n500-s0-grasps-v1.npz`);
 - per mesh file, keyed by its bytes and the scale (not by its name or folder, `mesh_key`): the imported object
-  with its convex decomposition (`meshfile-<hash>-v1.json`) and its grasp set (`meshfile-<hash>-grasps-v1.npz`).
+  with its convex decomposition, in the pose it rests in (`_import`), in `meshfile-<hash>-v1.json`, and its
+  grasp set (`meshfile-<hash>-grasps-v1.npz`).
   A second run on a folder, or on another folder holding some of the same files, imports and samples nothing
   it has seen. Each entry is written as soon as it is built, so an interrupted first run keeps what it did.
 
@@ -37,6 +38,7 @@ from gatac_jax.jax_setup import cache_root
 from gatac_jax.objects import procedural, ycb
 from gatac_jax.objects.grasps import MAX_CANDIDATES, sample_grasps
 from gatac_jax.objects.mesh_import import IMPORT_VERSION, MeshImportError, import_object, mesh_files
+from gatac_jax.objects.resting import rest_poses
 from gatac_jax.sim.object_spec import ObjectSpec, Part
 
 log = logging.getLogger(__name__)
@@ -229,14 +231,30 @@ def mesh_key(path: Path, scale: float) -> str:
     return f"meshfile-{digest.hexdigest()[:20]}"
 
 
-def _import(args: tuple[Path, float]) -> dict[str, Any]:
-    """The cache document of one file: {"object": spec} or, for a file that cannot be imported, {"error": its
-    one-line message, "path": the path it names}: the cache is keyed by content, so another copy of the file
-    may read the message later, and `_refusal` names that copy instead."""
+def _import(args: tuple[Path, float]) -> tuple[dict[str, Any], dict[str, np.ndarray] | None]:
+    """The cache document of one file and its padded grasp arrays (`MAX_GRASPS`).
+
+    The document is {"object": spec, "rest": how it was placed} or, for a file that cannot be imported,
+    {"error": its one-line message, "path": the path it names} (and no arrays): the cache is keyed by content, so
+    another copy of the file may read the message later, and `_refusal` names that copy instead.
+
+    The object is placed in the first of its `resting.rest_poses` that has a grasp (the file's own pose if it
+    stands in it, else its most probable stable pose, and so on), or in the first of them if none has one. "rest"
+    records which: {"pose": index, "of": poses offered, "probability": that stable pose's, None for the file's
+    own}. The grasps that decided it are returned, so that they are not sampled twice."""
     try:
-        return {"object": spec_to_json(import_object(*args))}
+        obj = import_object(*args)
     except MeshImportError as err:
-        return {"error": str(err), "path": str(args[0])}
+        return {"error": str(err), "path": str(args[0])}, None
+    poses = rest_poses(obj)
+    for index, pose in enumerate(poses):
+        grasps = _grasps_of(pose.obj, MAX_GRASPS, fingertip_fallback=True)
+        if len(grasps):
+            break
+    else:  # no pose has a grasp: the first (its grasps are as empty as the last's)
+        index, pose = 0, poses[0]
+    rest = {"pose": index, "of": len(poses), "probability": pose.probability}
+    return {"object": spec_to_json(pose.obj), "rest": rest}, _padded(grasps, MAX_GRASPS)
 
 
 def _refusal(doc: dict[str, Any], path: Path) -> str:
@@ -267,8 +285,11 @@ def _mesh_entries(name: str, scale: float | None) -> tuple[list[tuple[str, Objec
     keys = [mesh_key(f, scale) for f in files]
     docs = [_read_json(k) for k in keys]
     missing = [i for i, d in enumerate(docs) if d is None]
-    for j, doc in parallel_map(_import, [(files[i], scale) for i in missing], f"importing meshes of {name}"):
+    for j, (doc, grasps) in parallel_map(_import, [(files[i], scale) for i in missing],
+                                         f"importing meshes of {name}"):
         i = missing[j]
+        if grasps is not None:  # first, so that an interrupted run never has the object without its grasps
+            _write_npz(f"{keys[i]}-grasps", grasps)
         docs[i] = doc | {"file": files[i].name}
         _write_json(keys[i], docs[i])
     refused = [(f.stem, _refusal(d, f)) for f, d in zip(files, docs) if "error" in d]
@@ -325,10 +346,17 @@ def listed(names: Sequence[str], limit: int = 8) -> str:
     return ", ".join(names[:limit]) + more
 
 
-def _grasps_of(obj: ObjectSpec, max_grasps: int = MAX_GRASPS) -> np.ndarray:
+def _grasps_of(obj: ObjectSpec, max_grasps: int = MAX_GRASPS, fingertip_fallback: bool = False) -> np.ndarray:
+    """Grasp poses (G, 4, 4) of `obj`, at most `max_grasps`. With `fingertip_fallback`, an object that has none
+    is sampled again for fingertip grasps (`sample_grasps(fingertips=True)`), which low objects need. Only imported
+    meshes get that fallback: the procedural and proxy sets keep the grasp sets that every training result so far
+    was measured with."""
     # Denser sets draw from proportionally more candidates, so that they are not the same pool spread thinner.
     candidates = MAX_CANDIDATES * max(1, max_grasps // MAX_GRASPS)
-    return sample_grasps(obj, max_grasps=max_grasps, max_candidates=candidates).poses
+    poses = sample_grasps(obj, max_grasps=max_grasps, max_candidates=candidates).poses
+    if fingertip_fallback and len(poses) == 0:
+        poses = sample_grasps(obj, max_grasps=max_grasps, max_candidates=candidates, fingertips=True).poses
+    return poses
 
 
 def _padded(grasps: np.ndarray, max_grasps: int) -> dict[str, np.ndarray]:
@@ -340,12 +368,13 @@ def _padded(grasps: np.ndarray, max_grasps: int) -> dict[str, np.ndarray]:
 
 
 def compute_grasps(objects: tuple[ObjectSpec, ...], workers: int | None = None, max_grasps: int = MAX_GRASPS,
-                   on_object: Callable[[int, dict[str, np.ndarray]], None] | None = None
-                   ) -> dict[str, np.ndarray]:
-    """Grasp sets of all objects, padded to `max_grasps` (in parallel over processes, with progress lines);
-    `on_object(i, arrays)` sees each object's padded arrays as soon as they are computed."""
+                   on_object: Callable[[int, dict[str, np.ndarray]], None] | None = None,
+                   fingertip_fallback: bool = False) -> dict[str, np.ndarray]:
+    """Grasp sets of all objects, padded to `max_grasps` (in parallel over processes, with progress lines;
+    `fingertip_fallback` as in `_grasps_of`); `on_object(i, arrays)` sees each object's padded arrays as soon as they
+    are computed."""
     rows = [None] * len(objects)
-    grasps_of = functools.partial(_grasps_of, max_grasps=max_grasps)
+    grasps_of = functools.partial(_grasps_of, max_grasps=max_grasps, fingertip_fallback=fingertip_fallback)
     for i, grasps in parallel_map(grasps_of, objects, "grasp sets", workers):
         rows[i] = _padded(grasps, max_grasps)
         if on_object is not None:
@@ -375,7 +404,8 @@ def _set_grasps(name: str, scale: float | None, count: int, seed: int, max_grasp
         rows[missing[j]] = arrays
         _write_npz(keys[missing[j]], arrays)
 
-    compute_grasps(tuple(entries[i][1] for i in missing), max_grasps=max_grasps, on_object=store)
+    compute_grasps(tuple(entries[i][1] for i in missing), max_grasps=max_grasps, on_object=store,
+                   fingertip_fallback=True)
     objects = tuple(obj for _, obj in entries)
     return objects, {k: np.stack([r[k] for r in rows]) for k in ("grasp_poses", "grasp_valid")}, refused
 

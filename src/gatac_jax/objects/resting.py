@@ -1,0 +1,97 @@
+"""How an imported mesh object rests on the table: the poses it is placed in, each one it would stay in.
+
+An import stands a mesh on its lowest point as the file orients it (`mesh_import.load_mesh`). Most of pybullet's
+random_urdfs meshes do not stay that way: their centre of mass lies outside the patch they stand on, so they tip
+over at the reset, and a grasp chosen for the upright pose turns with them (docs/results.md, "How the expert fails
+on the random_urdfs meshes"). `rest_poses` lists the poses an object can be placed in: the file's own, if the
+object stands in it, then its stable poses in order of probability (trimesh's `compute_stable_poses`: the chance
+that the object, dropped in a random orientation, comes to rest on that face of its hull). The library places each
+mesh in the first of them that has a grasp (`library._import`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import scipy.spatial
+import trimesh
+
+from gatac_jax.sim.object_spec import ObjectSpec, quat_to_matrix
+
+SUPPORT_TOLERANCE = 0.001  # m: vertices this close to the lowest one form the patch the object stands on
+MIN_PROBABILITY = 0.02  # stable poses less likely than this are not offered (slivers of the hull)
+MAX_POSES = 4  # poses offered per object, the file's own included: each costs a grasp set to try
+SAME_FACE_COS = np.cos(np.radians(5.0))  # two poses whose down directions agree this well rest on the same face
+
+
+def part_vertices(part) -> np.ndarray:
+    """A mesh part's vertices (V, 3) in the object frame (m)."""
+    return np.asarray(part.vertices) @ quat_to_matrix(np.asarray(part.quat, float)).T + np.asarray(part.pos)
+
+
+def centre_of_mass(obj: ObjectSpec) -> tuple[np.ndarray, list[trimesh.Trimesh]]:
+    """The volume-weighted centroid (3,) of `obj`'s convex mesh parts (uniform density, as MuJoCo derives the
+    body's mass properties from its mesh geoms; object frame, m) and the parts' hulls."""
+    hulls = [trimesh.convex.convex_hull(part_vertices(p)) for p in obj.parts]
+    volumes = np.array([h.volume for h in hulls])
+    return (np.array([h.center_mass for h in hulls]) * volumes[:, None]).sum(0) / volumes.sum(), hulls
+
+
+def over_support(com: np.ndarray, vertices: np.ndarray, tolerance: float = SUPPORT_TOLERANCE) -> bool:
+    """Whether `com` (3,) lies above the convex hull of the `vertices` (N, 3) within `tolerance` m of their lowest
+    z (False for a support of a point or a line, on which nothing stands)."""
+    low = vertices[vertices[:, 2] < vertices[:, 2].min() + tolerance][:, :2]
+    try:
+        return bool(scipy.spatial.Delaunay(low).find_simplex(com[:2]) >= 0)
+    except scipy.spatial.QhullError:
+        return False
+
+
+def stands(obj: ObjectSpec) -> bool:
+    """Whether `obj`, of mesh parts, stays as placed on its lowest point: its centre of mass is over its support."""
+    com, hulls = centre_of_mass(obj)
+    return over_support(com, np.concatenate([h.vertices for h in hulls]))
+
+
+def rotated(obj: ObjectSpec, rotation: np.ndarray) -> ObjectSpec:
+    """`obj` (mesh parts) with every vertex rotated by `rotation` (3, 3) and re-centred on its bounding box, as
+    an import centres a file (`ObjectSpec.rest_height` then stands its lowest point on the table)."""
+    verts = [part_vertices(p) @ rotation.T for p in obj.parts]
+    everything = np.concatenate(verts)
+    centre = (everything.min(0) + everything.max(0)) / 2
+    parts = tuple(dataclasses.replace(p, vertices=tuple(map(tuple, (v - centre).astype(float))),
+                                      pos=(0.0, 0.0, 0.0), quat=(1.0, 0.0, 0.0, 0.0))
+                  for p, v in zip(obj.parts, verts))
+    return dataclasses.replace(obj, parts=parts)
+
+
+@dataclasses.dataclass(frozen=True)
+class RestPose:
+    """One way to place an object: the object in that pose, and the probability of its stable pose (None for the
+    file's own pose, which is offered first when the object stands in it)."""
+
+    obj: ObjectSpec
+    probability: float | None
+
+
+def rest_poses(obj: ObjectSpec, max_poses: int = MAX_POSES, min_probability: float = MIN_PROBABILITY
+               ) -> list[RestPose]:
+    """The poses to place `obj` (mesh parts) in, best first: its own if it `stands` in it, then its stable poses
+    by probability (at least `min_probability`; one per resting face), `max_poses` at most. Never empty: an
+    object with no stable pose above `min_probability` is offered its most probable one."""
+    com, hulls = centre_of_mass(obj)
+    poses = [RestPose(obj, None)] if over_support(com, np.concatenate([h.vertices for h in hulls])) else []
+    downs = [np.array([0.0, 0.0, -1.0])] if poses else []
+    transforms, probabilities = trimesh.poses.compute_stable_poses(trimesh.util.concatenate(hulls),
+                                                                   center_mass=com)
+    for transform, probability in zip(transforms, probabilities):
+        if len(poses) >= max_poses or (poses and probability < min_probability):
+            break
+        rotation = transform[:3, :3]
+        down = rotation.T @ np.array([0.0, 0.0, -1.0])  # the object-frame direction that ends up pointing down
+        if any(float(down @ d) > SAME_FACE_COS for d in downs):
+            continue
+        downs.append(down)
+        poses.append(RestPose(rotated(obj, rotation), float(probability)))
+    return poses
