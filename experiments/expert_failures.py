@@ -1,7 +1,7 @@
 """How the expert fails on an object set: each failed episode sorted by what the trajectory shows (issue 23, item 5).
 
     .venv/bin/python experiments/expert_failures.py --objects DIR --scale S [--stride 4] [--meshes 84]
-        [--episodes 1] [--num-envs 84] [--push 0.01] [--pose set|upright|stable] [--seed 0] [--json FILE]
+        [--episodes 1] [--num-envs 84] [--push 0.01] [--pose set|alone] [--seed 0] [--json FILE]
 
 Runs the expert as the gate does (no camera, no DART) in the set's shared env on `--meshes` of its objects with a
 grasp (objects 0, S, 2S, ... for `--stride` S), `--episodes` each, and sorts every episode into one outcome:
@@ -13,14 +13,13 @@ grasp (objects 0, S, 2S, ... for `--stride` S), `--episodes` each, and sorts eve
   during the approach (the hand ran into it on the way);
 - closed, not lifted: the expert reached its grasp with the object in place (within `--push`), closed and lifted,
   and the object stayed behind or slipped out (the grasp did not hold).
-`--pose` (an experiment; the import itself always stands a mesh on its lowest point): `set` (the default) runs
-the chosen objects in the env of the whole set, with the set's grasps; `upright` and `stable` build an env of the
-chosen objects alone, with grasp sets sampled for that pose: `upright` as imported, `stable` with every object
-whose centre of mass lies outside its support re-posed onto its most probable stable pose (trimesh's
-`compute_stable_poses` on the union of its convex parts, with the parts' centre of mass). An object left without
-a grasp counts as the outcome "no grasp".
+`--pose`: `set` (the default) runs the chosen objects in the env of the whole set, with the set's grasps; `alone`
+builds an env of the chosen objects alone, with grasp sets sampled anew as the library samples a mesh's (with the
+fingertip fallback). An object left without a grasp counts as the outcome "no grasp". Before IMPORT_VERSION 3 the
+import stood every mesh on its lowest point, and this script re-posed the ones that tip (`--pose stable`); the
+import now places each mesh in a pose it rests in itself (`objects/resting.py`).
 For each outcome it prints the count, the median approach angle of the chosen grasp (degrees from straight down),
-the median object height (m, the upright object's extent in z), the median displacement before the close (m)
+the median object height (m, the placed object's extent in z), the median displacement before the close (m)
 and the median first step that starts with the object moved by more than `--push` (among the episodes where it
 moved; the expert reaches its standoff at step 14 and then approaches). The JSON has one row per episode. Bad input:
 one `error:` line, exit 2.
@@ -54,55 +53,6 @@ def outcome_of(success: bool, reset_ok: bool, fell: bool, reached: bool, moved: 
     return "pushed, then closed" if moved > push else "closed, not lifted"
 
 
-def part_vertices(part) -> np.ndarray:
-    """A mesh part's vertices (V, 3) in the object frame (m)."""
-    from gatac_jax.sim.object_spec import quat_to_matrix
-
-    return np.asarray(part.vertices) @ quat_to_matrix(np.asarray(part.quat, float)).T + np.asarray(part.pos)
-
-
-def centre_of_mass(obj) -> tuple[np.ndarray, list]:
-    """The volume-weighted centroid (3,) of `obj`'s convex mesh parts (uniform density, object frame, m) and the
-    parts' hulls (trimesh)."""
-    import trimesh
-
-    hulls = [trimesh.convex.convex_hull(part_vertices(p)) for p in obj.parts]
-    volumes = np.array([h.volume for h in hulls])
-    return (np.array([h.center_mass for h in hulls]) * volumes[:, None]).sum(0) / volumes.sum(), hulls
-
-
-def over_support(com: np.ndarray, vertices: np.ndarray, tolerance: float = 1e-3) -> bool:
-    """Whether `com` (3,) lies above the convex hull of the `vertices` (N, 3) within `tolerance` m of their
-    lowest z (False for a support of a point or a line)."""
-    import scipy.spatial
-
-    low = vertices[vertices[:, 2] < vertices[:, 2].min() + tolerance][:, :2]
-    try:
-        return bool(scipy.spatial.Delaunay(low).find_simplex(com[:2]) >= 0)
-    except scipy.spatial.QhullError:
-        return False
-
-
-def stable_pose(obj):
-    """`obj` itself when its centre of mass is over its support, else `obj` rotated onto its most probable
-    stable pose and re-centred on its bounding box (mesh parts only)."""
-    import dataclasses
-
-    import trimesh
-
-    com, hulls = centre_of_mass(obj)
-    if over_support(com, np.concatenate([h.vertices for h in hulls])):
-        return obj
-    transforms, _ = trimesh.poses.compute_stable_poses(trimesh.util.concatenate(hulls), center_mass=com)
-    rot = transforms[0][:3, :3]
-    verts = [part_vertices(p) @ rot.T for p in obj.parts]
-    everything = np.concatenate(verts)
-    centre = (everything.min(0) + everything.max(0)) / 2
-    parts = tuple(dataclasses.replace(p, vertices=tuple(map(tuple, v - centre)), pos=(0.0, 0.0, 0.0),
-                                      quat=(1.0, 0.0, 0.0, 0.0)) for p, v in zip(obj.parts, verts))
-    return dataclasses.replace(obj, parts=parts)
-
-
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--objects", required=True, help="an object set (as train's --objects)")
@@ -112,9 +62,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--episodes", type=int, default=1, help="episodes per object (default 1)")
     p.add_argument("--num-envs", type=int, default=84, help="envs per batch (default 84)")
     p.add_argument("--push", type=float, default=0.01, help="m the object may move before the close (default 0.01)")
-    p.add_argument("--pose", choices=("set", "upright", "stable"), default="set",
-                   help="set: the whole set's env and grasps; upright / stable: the chosen objects alone, grasps "
-                        "sampled for that pose (see above)")
+    p.add_argument("--pose", choices=("set", "alone"), default="set",
+                   help="set: the whole set's env and grasps; alone: the chosen objects in their own env, grasps "
+                        "sampled anew (see above)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", help="write the per-episode rows to this file")
     args = p.parse_args(argv)
@@ -140,15 +90,12 @@ def main(argv: list[str] | None = None) -> int:
     no_grasp = []
     if args.pose != "set":
         picked = tuple(lib.objects[m] for m in chosen)
-        if args.pose == "stable":
-            picked = tuple(stable_pose(o) for o in picked)
-        arrays = compute_grasps(picked)
+        arrays = compute_grasps(picked, fingertip_fallback=True)
         keep = arrays["grasp_valid"].sum(1) > 0
         no_grasp = [o.name for o, k in zip(picked, keep) if not k]
         objects = tuple(o for o, k in zip(picked, keep) if k)
         poses, valid = arrays["grasp_poses"][keep], arrays["grasp_valid"][keep]
-        print(f"{args.pose}: {sum(o is not p for o, p in zip(picked, (lib.objects[m] for m in chosen)))} of "
-              f"{len(picked)} objects re-posed, {len(no_grasp)} left without a grasp")
+        print(f"alone: {len(no_grasp)} of {len(picked)} objects left without a grasp")
         chosen = list(range(len(objects)))
     ids = np.repeat(chosen, args.episodes)
     out = run_all(episodes_program(objects, poses, valid),

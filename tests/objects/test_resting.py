@@ -17,12 +17,13 @@ def _export(mesh, path):
     return path
 
 
-def _gallows(path):
-    """Two convex pieces (mm): a 30 x 30 x 80 post and a 90 x 30 x 30 arm along +x on its top. Stood on the post's
-    foot, as the file has it, its centre of mass is 3 cm outside the foot, so it would fall over."""
+def _gallows(path, arm_length=90.0):
+    """Two convex pieces (mm): a 30 x 30 x 80 post and an `arm_length` x 30 x 30 arm along +x on its top. Stood on
+    the post's foot, as the file has it, its centre of mass is 3 cm outside the foot (90 mm), so it would fall
+    over."""
     post = trimesh.creation.box(extents=[30, 30, 80])
-    arm = trimesh.creation.box(extents=[90, 30, 30])
-    arm.apply_translation([45 - 15, 0, 40 + 15])
+    arm = trimesh.creation.box(extents=[arm_length, 30, 30])
+    arm.apply_translation([arm_length / 2 - 15, 0, 40 + 15])
     return _export(trimesh.util.concatenate([post, arm]), path)
 
 
@@ -87,3 +88,23 @@ def test_a_low_object_gets_only_fingertip_grasps(height):
 def test_the_fingertip_fallback_leaves_an_object_with_grasps_as_it_was():
     box = object_spec.TEST_BOX
     np.testing.assert_array_equal(library._grasps_of(box, fingertip_fallback=True), library._grasps_of(box))
+
+
+def test_the_support_margin_is_the_centre_of_mass_distance_inside_the_support_edge():
+    # A 20 x 20 mm square foot at z = 0 under a 30 mm tall column.
+    square = np.array([[x, y, z] for x in (-0.01, 0.01) for y in (-0.01, 0.01) for z in (0.0, 0.03)])
+    assert resting.support_margin(np.array([0.008, 0.0, 0.015]), square) == pytest.approx(0.002)
+    assert resting.support_margin(np.array([0.0, 0.0, 0.015]), square) == pytest.approx(0.01)
+    assert resting.support_margin(np.array([0.012, 0.0, 0.015]), square) == pytest.approx(-0.002)
+    edge = square[square[:, 0] > 0]  # resting on one edge (a line): nothing stands on it
+    assert resting.support_margin(np.array([0.01, 0.0, 0.015]), edge) == -np.inf
+
+
+
+def test_a_mesh_whose_centre_of_mass_is_barely_over_its_foot_is_placed_in_another_pose(tmp_path):
+    # An 81.5 mm arm puts the centre of mass 2 mm inside the foot's edge: such meshes tipped at the reset.
+    barely = import_object(_gallows(tmp_path / "barely.obj", arm_length=81.5), SCALE)
+    assert resting.margin(barely) == pytest.approx(0.002, abs=3e-4)
+    assert not resting.stands(barely)
+    poses = resting.rest_poses(barely)
+    assert poses[0].probability is not None and all(resting.stands(p.obj) for p in poses)

@@ -25,8 +25,9 @@ MAX_HULL_VERTICES = 32
 MAX_PARTS = 8  # convex pieces per object: each is a mesh slot, which costs in every env of a batch
 # Part of every cached import's key (`library.mesh_key`): raise it when a change here changes what a file imports
 # as, so that no cache serves the old result. 2: unions of convex pieces keep them (issue 23). 3: the library
-# places each mesh in a pose it rests in, and gives low ones fingertip grasps (`library._import`).
-IMPORT_VERSION = 3
+# places each mesh in a pose it rests in, and gives low ones fingertip grasps (`library._import`). 4: with its
+# centre of mass at least `resting.STABILITY_MARGIN` inside its support.
+IMPORT_VERSION = 4
 MIN_EXTENT, MAX_EXTENT = 0.01, 0.5  # m: what a table-top gripper can sensibly grasp
 DEFAULT_DENSITY = 400.0  # kg/m^3
 

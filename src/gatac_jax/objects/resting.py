@@ -20,6 +20,10 @@ import trimesh
 from gatac_jax.sim.object_spec import ObjectSpec, quat_to_matrix
 
 SUPPORT_TOLERANCE = 0.001  # m: vertices this close to the lowest one form the patch the object stands on
+# m the centre of mass must lie inside the edge of that patch. With less, the object still tipped at the reset:
+# of 96 random_urdfs meshes placed without a margin, 12 of the 28 whose centre of mass was under 5 mm from the
+# edge moved away from the expert's grasp before it got there, against 6 of the 68 with more (2026-12-25).
+STABILITY_MARGIN = 0.005
 MIN_PROBABILITY = 0.02  # stable poses less likely than this are not offered (slivers of the hull)
 MAX_POSES = 4  # poses offered per object, the file's own included: each costs a grasp set to try
 SAME_FACE_COS = np.cos(np.radians(5.0))  # two poses whose down directions agree this well rest on the same face
@@ -38,20 +42,28 @@ def centre_of_mass(obj: ObjectSpec) -> tuple[np.ndarray, list[trimesh.Trimesh]]:
     return (np.array([h.center_mass for h in hulls]) * volumes[:, None]).sum(0) / volumes.sum(), hulls
 
 
-def over_support(com: np.ndarray, vertices: np.ndarray, tolerance: float = SUPPORT_TOLERANCE) -> bool:
-    """Whether `com` (3,) lies above the convex hull of the `vertices` (N, 3) within `tolerance` m of their lowest
-    z (False for a support of a point or a line, on which nothing stands)."""
+def support_margin(com: np.ndarray, vertices: np.ndarray, tolerance: float = SUPPORT_TOLERANCE) -> float:
+    """How far (m) `com` (3,) lies inside the convex hull of the `vertices` (N, 3) within `tolerance` m of their
+    lowest z, seen from above: negative outside it, -inf for a support of a point or a line."""
     low = vertices[vertices[:, 2] < vertices[:, 2].min() + tolerance][:, :2]
     try:
-        return bool(scipy.spatial.Delaunay(low).find_simplex(com[:2]) >= 0)
+        hull = scipy.spatial.ConvexHull(low)
     except scipy.spatial.QhullError:
-        return False
+        return -np.inf
+    # Each row of `equations` is (unit outward normal, offset): normal . x + offset is x's distance outside that edge.
+    return float(-np.max(hull.equations[:, :2] @ com[:2] + hull.equations[:, 2]))
+
+
+def margin(obj: ObjectSpec) -> float:
+    """`support_margin` of `obj` (mesh parts) placed on its lowest point."""
+    com, hulls = centre_of_mass(obj)
+    return support_margin(com, np.concatenate([h.vertices for h in hulls]))
 
 
 def stands(obj: ObjectSpec) -> bool:
-    """Whether `obj`, of mesh parts, stays as placed on its lowest point: its centre of mass is over its support."""
-    com, hulls = centre_of_mass(obj)
-    return over_support(com, np.concatenate([h.vertices for h in hulls]))
+    """Whether `obj`, of mesh parts, stays as placed on its lowest point: its centre of mass is at least
+    `STABILITY_MARGIN` inside its support."""
+    return margin(obj) >= STABILITY_MARGIN
 
 
 def rotated(obj: ObjectSpec, rotation: np.ndarray) -> ObjectSpec:
@@ -78,20 +90,22 @@ class RestPose:
 def rest_poses(obj: ObjectSpec, max_poses: int = MAX_POSES, min_probability: float = MIN_PROBABILITY
                ) -> list[RestPose]:
     """The poses to place `obj` (mesh parts) in, best first: its own if it `stands` in it, then its stable poses
-    by probability (at least `min_probability`; one per resting face), `max_poses` at most. Never empty: an
-    object with no stable pose above `min_probability` is offered its most probable one."""
-    com, hulls = centre_of_mass(obj)
-    poses = [RestPose(obj, None)] if over_support(com, np.concatenate([h.vertices for h in hulls])) else []
+    in which it `stands`, by probability (at least `min_probability`; one per resting face), `max_poses` at most.
+    Never empty: an object that stands in none of them is offered its most probable stable pose."""
+    poses = [RestPose(obj, None)] if stands(obj) else []
     downs = [np.array([0.0, 0.0, -1.0])] if poses else []
+    com, hulls = centre_of_mass(obj)
     transforms, probabilities = trimesh.poses.compute_stable_poses(trimesh.util.concatenate(hulls),
                                                                    center_mass=com)
     for transform, probability in zip(transforms, probabilities):
-        if len(poses) >= max_poses or (poses and probability < min_probability):
+        if len(poses) >= max_poses or probability < min_probability:
             break
         rotation = transform[:3, :3]
         down = rotation.T @ np.array([0.0, 0.0, -1.0])  # the object-frame direction that ends up pointing down
         if any(float(down @ d) > SAME_FACE_COS for d in downs):
             continue
-        downs.append(down)
-        poses.append(RestPose(rotated(obj, rotation), float(probability)))
-    return poses
+        placed = rotated(obj, rotation)
+        if stands(placed):
+            downs.append(down)
+            poses.append(RestPose(placed, float(probability)))
+    return poses or [RestPose(rotated(obj, transforms[0][:3, :3]), float(probabilities[0]))]
