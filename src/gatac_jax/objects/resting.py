@@ -17,6 +17,7 @@ import numpy as np
 import scipy.spatial
 import trimesh
 
+from gatac_jax.objects.surface import part_mesh
 from gatac_jax.sim.object_spec import ObjectSpec, quat_to_matrix
 
 SUPPORT_TOLERANCE = 0.001  # m: vertices this close to the lowest one form the patch the object stands on
@@ -37,7 +38,7 @@ def part_vertices(part) -> np.ndarray:
 def centre_of_mass(obj: ObjectSpec) -> tuple[np.ndarray, list[trimesh.Trimesh]]:
     """The volume-weighted centroid (3,) of `obj`'s convex mesh parts (uniform density, as MuJoCo derives the
     body's mass properties from its mesh geoms; object frame, m) and the parts' hulls."""
-    hulls = [trimesh.convex.convex_hull(part_vertices(p)) for p in obj.parts]
+    hulls = [part_mesh(p) for p in obj.parts]
     volumes = np.array([h.volume for h in hulls])
     return (np.array([h.center_mass for h in hulls]) * volumes[:, None]).sum(0) / volumes.sum(), hulls
 
@@ -92,9 +93,11 @@ def rest_poses(obj: ObjectSpec, max_poses: int = MAX_POSES, min_probability: flo
     """The poses to place `obj` (mesh parts) in, best first: its own if it `stands` in it, then its stable poses
     in which it `stands`, by probability (at least `min_probability`; one per resting face), `max_poses` at most.
     Never empty: an object that stands in none of them is offered its most probable stable pose."""
-    poses = [RestPose(obj, None)] if stands(obj) else []
-    downs = [np.array([0.0, 0.0, -1.0])] if poses else []
     com, hulls = centre_of_mass(obj)
+    vertices = np.concatenate([h.vertices for h in hulls])
+    own = support_margin(com, vertices) >= STABILITY_MARGIN  # `stands`, from the hulls computed once
+    poses = [RestPose(obj, None)] if own else []
+    downs = [np.array([0.0, 0.0, -1.0])] if own else []
     transforms, probabilities = trimesh.poses.compute_stable_poses(trimesh.util.concatenate(hulls),
                                                                    center_mass=com)
     for transform, probability in zip(transforms, probabilities):
@@ -104,8 +107,8 @@ def rest_poses(obj: ObjectSpec, max_poses: int = MAX_POSES, min_probability: flo
         down = rotation.T @ np.array([0.0, 0.0, -1.0])  # the object-frame direction that ends up pointing down
         if any(float(down @ d) > SAME_FACE_COS for d in downs):
             continue
-        placed = rotated(obj, rotation)
-        if stands(placed):
+        # The margin is a rigid body's: rotating the centre of mass and the vertices is rotating the object.
+        if support_margin(rotation @ com, vertices @ rotation.T) >= STABILITY_MARGIN:
             downs.append(down)
-            poses.append(RestPose(placed, float(probability)))
+            poses.append(RestPose(rotated(obj, rotation), float(probability)))
     return poses or [RestPose(rotated(obj, transforms[0][:3, :3]), float(probabilities[0]))]
